@@ -1,0 +1,34 @@
+"""tools/hold_load.py: runs the command under load, returns its status, logs, refuses bad input."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+TOOL = ROOT / "tools" / "hold_load.py"
+
+
+def _run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, str(TOOL), *args], capture_output=True, text=True, timeout=60)
+
+
+def test_returns_the_commands_status_and_logs_busy_loops(tmp_path: Path) -> None:
+    log = tmp_path / "load.csv"
+    r = _run("--load", "2", "--period-s", "0.5", "--log", str(log), "--", sys.executable, "-c",
+             "import time, sys; time.sleep(1.6); sys.exit(3)")
+    assert r.returncode == 3, r.stderr
+    rows = log.read_text().splitlines()
+    assert rows[0] == "time_s,load1,busy_loops"
+    assert len(rows) >= 3
+    # with nothing else runnable, it starts busy loops to make up the load
+    assert max(int(row.split(",")[2]) for row in rows[1:]) >= 1
+    assert "1-min load average median" in r.stderr
+
+
+def test_bad_input_one_line_exit_2() -> None:
+    for args in (["--load", "0"], ["--load", "nan"], ["--period-s", "0.1"]):
+        r = _run(*args, "--", "true")
+        assert r.returncode == 2, args
+        assert "is outside" in r.stderr.strip().splitlines()[-1], r.stderr
