@@ -2,12 +2,14 @@
 
     python tools/hold_load.py --load 8 --log build/load.csv -- bash .ci/run
 
-Runs the command while busy-loop processes (nice 0, the priority of any other user's work) top the machine's
-runnable tasks up to ``--load``: every ``--period-s`` it counts the runnable tasks that are not its own
-(``/proc/loadavg``'s fourth field, averaged over the period) and starts or stops busy loops to make up the
-difference. It logs the 1-minute load average and the number of busy loops to ``--log`` (CSV, one row per
-period), prints the load's median and range at the end, and exits with the command's status. Without a command it
-holds the load until interrupted.
+Runs the command while busy-loop processes top the machine's runnable tasks up to ``--load``. Each busy loop runs
+at nice 0 in a session of its own, as another user's work would: with the scheduler's autogroups on, the CPU is
+shared between sessions first, so loops in the command's own session would load it less than the figure says.
+Every ``--period-s`` it counts the runnable tasks that are not its own (``/proc/loadavg``'s fourth field, averaged
+over the period) and starts or stops busy loops to make up the difference. It logs
+the 1-minute load average and the number of busy loops to ``--log`` (CSV, one row per period), prints the load's
+median and range at the end, and exits with the command's status. Without a command it holds the load until
+interrupted.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from __future__ import annotations
 import argparse
 import csv
 import multiprocessing as mp
+import os
 import signal
 import statistics
 import subprocess
@@ -24,6 +27,7 @@ from pathlib import Path
 
 
 def _spin() -> None:  # pragma: no cover - a busy loop, killed by its parent
+    os.setsid()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     while True:
         pass
@@ -33,6 +37,11 @@ def _runnable() -> int:
     """Runnable tasks now (``/proc/loadavg``'s fourth field counts the reader itself: minus one)."""
     field = Path("/proc/loadavg").read_text().split()[3]
     return int(field.split("/")[0]) - 1
+
+
+def loops_needed(target: float, others: float) -> int:
+    """Busy loops that bring ``others`` runnable tasks (the period's mean) up to the ``target`` load."""
+    return max(0, round(target - others))
 
 
 def _load1() -> float:
@@ -70,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
                 samples.append(_runnable() - len(spinners))
                 time.sleep(0.25)
             others = statistics.mean(samples) if samples else 0.0
-            want = max(0, round(a.load - others))
+            want = loops_needed(a.load, others)
             while len(spinners) < want:
                 s = ctx.Process(target=_spin, daemon=True)
                 s.start()

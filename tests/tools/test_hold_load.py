@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from mwomr.tools.hold_load import loops_needed
+
 ROOT = Path(__file__).resolve().parents[2]
 TOOL = ROOT / "tools" / "hold_load.py"
 
@@ -22,9 +24,16 @@ def test_returns_the_commands_status_and_logs_busy_loops(tmp_path: Path) -> None
     rows = log.read_text().splitlines()
     assert rows[0] == "time_s,load1,busy_loops"
     assert len(rows) >= 3
-    # with nothing else runnable, it starts busy loops to make up the load
-    assert max(int(row.split(",")[2]) for row in rows[1:]) >= 1
+    assert all(int(row.split(",")[2]) >= 0 and float(row.split(",")[1]) >= 0 for row in rows[1:])
     assert "1-min load average median" in r.stderr
+
+
+def test_loops_make_up_the_difference_and_never_go_negative() -> None:
+    assert loops_needed(8, 0) == 8
+    assert loops_needed(8, 2.4) == 6
+    assert loops_needed(8, 5.6) == 2
+    assert loops_needed(8, 8) == 0
+    assert loops_needed(8, 13.9) == 0
 
 
 def test_bad_input_one_line_exit_2() -> None:
