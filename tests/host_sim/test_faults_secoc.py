@@ -190,7 +190,12 @@ def test_secured_integrity_faults_over_udp_are_never_accepted(kind, tmp_path):
     by_dir = inj["injected_by_direction"]
     assert by_dir["rx"] > 0 and by_dir["tx"] > 0, by_dir
     want = INTEGRITY_RESULT_SECOC[kind]
-    assert row["rejected_by_reason"].get(want, 0) == by_dir["rx"], row["rejected_by_reason"]
+    if want == "BAD_FRESHNESS":
+        # A genuine frame that arrives late on a loaded machine is refused under this same result, so the count is
+        # at least the injected frames' (at a load of 15, 19 refusals for 18 injected: 2026-12-22 CI).
+        assert row["rejected_by_reason"].get(want, 0) >= by_dir["rx"], row["rejected_by_reason"]
+    else:
+        assert row["rejected_by_reason"].get(want, 0) == by_dir["rx"], row["rejected_by_reason"]
     # Anything else the firmware refused is a late genuine frame on a loaded machine (its freshness passed).
     assert set(row["rejected_by_reason"]) <= {want, "BAD_FRESHNESS"}
     assert row["node_rejected_by_reason"].get(want, 0) <= by_dir["tx"]

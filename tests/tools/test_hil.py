@@ -270,7 +270,12 @@ def test_killing_the_firmware_process_trips_the_node_watchdog(tmp_path, mode, bu
                    "stale_ride_through_ms": float(CFG.safety.stale_ride_through_ms) * WALL_SCALE}})
     cfg_path = write_config_toml(cfg, tmp_path / "config.toml")
     spec = bus_spec(bus, cfg)
-    node = NodeProcess.start(spec, tmp_path / "node.log", mode=mode, config_path=cfg_path)
+    # In real time the node stands in for driver hardware with CPUs of its own: SCHED_FIFO just below the loop's
+    # priority, as `mwomr hil` gives the node it spawns (refused without CAP_SYS_NICE: then the normal scheduler).
+    # At the normal priority a loaded host starves it and the firmware safe-stops on stale feedback before the nodes
+    # were both enabled (CI on a fresh clone at a load of 15, 2026-12-22).
+    node_prio = max(0, int(cfg.realtime.priority) - 1) if mode == "realtime" else 0
+    node = NodeProcess.start(spec, tmp_path / "node.log", mode=mode, config_path=cfg_path, rt_priority=node_prio)
     fw = None
     try:
         node.wait_ready()
