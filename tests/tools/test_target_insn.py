@@ -272,17 +272,11 @@ def test_a_configuration_that_could_not_be_counted_fails_the_gate(tmp_path: Path
     assert "FAIL: nifpga-clib: its guest run failed" in out and "exited 3" in out
 
 
-def test_python_can_refused_by_qemu_user_is_a_skip_and_another_failure_is_not(tmp_path: Path, monkeypatch) -> None:
+def _fake_counter(tmp_path: Path, monkeypatch, count_config) -> Path:
+    """count_all over a stand-in root and counter: nothing runs, ``count_config`` gives the rows."""
     root = tmp_path / "root"
     (root / "usr" / "bin").mkdir(parents=True)
     (root / "usr" / "bin" / "python3").write_text("")
-    refused = ('the guest\'s warm-up run exited 1: File "x/socketcan.py", line 792, in __init__ | '
-               "self.socket.setsockopt(socket.SOL_SOCKET, constants.SO_TIMESTAMPNS, 1) | "
-               "OSError: [Errno 92] Protocol not available")
-
-    def count_config(st, name, cycles, plugin):
-        raise RuntimeError(f"{name}: {refused}")
-
     monkeypatch.setattr(insn, "build_plugin", lambda: tmp_path / "plugin.so")
     monkeypatch.setattr(insn, "qemu_arm", lambda: "qemu-arm")
     monkeypatch.setattr(insn, "qemu_version", lambda exe: "qemu-arm version 7.2.22")
@@ -291,6 +285,94 @@ def test_python_can_refused_by_qemu_user_is_a_skip_and_another_failure_is_not(tm
     monkeypatch.setattr(insn, "count_config", count_config)
     monkeypatch.setattr(insn, "CACHE_DIR", tmp_path / "cache")
     (root / insn.GUEST_DIR / "site" / "can").mkdir(parents=True)
+    return root
+
+
+def test_python_can_refused_by_qemu_user_is_now_a_failure_like_any_other(tmp_path: Path, monkeypatch) -> None:
+    # The harness has python-can use SO_TIMESTAMP under qemu-user, so a refusal that still comes through is a
+    # fault of the harness: it fails the gate instead of being skipped as it was before.
+    refused = ('the guest\'s warm-up run exited 1: File "x/socketcan.py", line 792, in __init__ | '
+               "self.socket.setsockopt(socket.SOL_SOCKET, constants.SO_TIMESTAMPNS, 1) | "
+               "OSError: [Errno 92] Protocol not available")
+
+    def count_config(st, name, cycles, plugin):
+        raise RuntimeError(f"{name}: {refused}")
+
+    root = _fake_counter(tmp_path, monkeypatch, count_config)
     rep = insn.count_all(["can-python-can", "can-stdlib"], 8, root, reuse=False)
-    assert rep["skipped"]["can-python-can"] == insn.PYTHON_CAN_UNDER_QEMU
-    assert "can-stdlib" in rep["failed"] and "can-python-can" not in rep["failed"]  # the same text elsewhere fails
+    assert set(rep["failed"]) == {"can-python-can", "can-stdlib"} and rep["skipped"] == {}
+    assert "Errno 92" in rep["failed"]["can-python-can"] and rep["can_ratio"] is None
+
+
+def test_both_can_drivers_counted_in_one_run_give_their_ratio(tmp_path: Path, monkeypatch, capsys) -> None:
+    per_cycle = {"can-stdlib": 250000.0, "can-python-can": 375000.0}
+
+    def count_config(st, name, cycles, plugin):
+        return {"config": name, "insns_per_cycle": per_cycle[name], "guest_python": "3.11.2",
+                "timestamp_option": "SO_TIMESTAMP" if name == "can-python-can" else None}
+
+    root = _fake_counter(tmp_path, monkeypatch, count_config)
+    rep = insn.count_all(["can-stdlib", "can-python-can"], 8, root, reuse=False)
+    assert rep["can_ratio"] == {"stdlib": 250000.0, "python_can": 375000.0, "ratio": 1.5,
+                                "timestamp_option": "SO_TIMESTAMP"}
+    for text in (insn.format_text(rep), insn.format_markdown(rep)):
+        line = [ln for ln in text.splitlines() if "CAN I/O per cycle" in ln]
+        assert len(line) == 1 and "(1.50x)" in line[0] and "SO_TIMESTAMP here" in line[0]
+    # Where python-can kept its own option (a qemu that takes SO_TIMESTAMPNS), the note is not there.
+    rep["configs"][1]["timestamp_option"] = "SO_TIMESTAMPNS"
+    assert "SO_TIMESTAMP here" not in insn.format_text(rep)
+
+
+def _partial_refresh(tmp_path: Path, monkeypatch, counts: dict[str, float], qemu: str = BASE["qemu"]) -> Path:
+    b = tmp_path / "baseline.json"
+    b.write_text(json.dumps(dict(BASE, skipped={"can-python-can": "was not countable"}, counted="earlier")))
+    rep = dict(_report(counts), qemu=qemu, failed={})
+    monkeypatch.setattr(insn, "count_all", lambda *a, **k: rep)
+    return b
+
+
+def test_a_partial_refresh_replaces_only_the_configurations_it_counted(tmp_path: Path, monkeypatch,
+                                                                       capsys) -> None:
+    b = _partial_refresh(tmp_path, monkeypatch, {"nifpga-clib": 51000.0, "can-python-can": 90000.0})
+    argv = ["gate", "--refresh", "--baseline", str(b), "--config", "nifpga-clib", "--config", "can-python-can"]
+    assert insn.main(argv) == 0
+    data = insn.load_baseline(b)
+    assert data["configs"] == {"loopback": 100000.0, "nifpga-clib": 51000.0, "can-python-can": 90000.0}
+    assert data["skipped"] == {}  # counted now, so no longer skipped
+    assert data["counted"].startswith("earlier; nifpga-clib, can-python-can: ")
+    assert "--config nifpga-clib --config can-python-can" in data["counted"]
+
+
+def test_a_partial_refresh_on_another_qemu_writes_nothing(tmp_path: Path, monkeypatch, capsys) -> None:
+    b = _partial_refresh(tmp_path, monkeypatch, {"loopback": 1.0}, qemu="qemu-arm version 8.2.0")
+    before = b.read_text()
+    assert insn.main(["gate", "--refresh", "--baseline", str(b), "--config", "loopback"]) == 1
+    assert b.read_text() == before
+    assert "refresh every configuration" in capsys.readouterr().out
+
+
+def test_a_partial_refresh_with_another_n_is_refused_before_any_work(tmp_path: Path, monkeypatch, capsys) -> None:
+    b = _partial_refresh(tmp_path, monkeypatch, {"loopback": 1.0})
+    monkeypatch.setattr(insn, "count_all", lambda *a, **k: (_ for _ in ()).throw(AssertionError("counted")))
+    assert insn.main(["gate", "--refresh", "--baseline", str(b), "--config", "loopback", "--cycles", "64"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "N = 512" in err
+
+
+@pytest.mark.slow
+def test_python_can_is_counted_in_the_armhf_root_beside_the_stdlib_driver(tmp_path: Path) -> None:
+    plugin = _plugin_or_skip(tmp_path)
+    if not (insn.DEFAULT_ROOT / "usr" / "bin" / "python3").exists():
+        pytest.skip(f"no armhf root at {insn.DEFAULT_ROOT} (bash tools/target/armv7.sh builds it, as root)")
+    st = insn.stage(insn.DEFAULT_ROOT)
+    if not (insn.DEFAULT_ROOT / insn.GUEST_DIR / "site" / "can").is_dir():
+        pytest.skip("python-can is not installed on this host, so the guest has none")
+    std = insn.count_config(st, "can-stdlib", 32, plugin)
+    pcan = insn.count_config(st, "can-python-can", 32, plugin)
+    assert std["final_state"] == pcan["final_state"] == "RUNNING"  # every cycle read fresh, accepted feedback
+    # qemu-arm 7.2 refuses SO_TIMESTAMPNS, so the harness's fallback is what opened the bus there; a QEMU that
+    # takes the option keeps python-can's own.
+    assert pcan["timestamp_option"] in ("SO_TIMESTAMP", "SO_TIMESTAMPNS")
+    assert std["rtt_samples_2n"] > 0
+    # python-can builds a Message per frame and filters in Python on top of the same socket calls: it costs more.
+    assert pcan["insns_per_cycle"] > 1.1 * std["insns_per_cycle"] > 10000

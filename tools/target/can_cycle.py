@@ -32,32 +32,106 @@ stale or rejected feedback (the count would not be of the hot path), 2 bad input
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import logging
 import socket
 import sys
-from typing import Any
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol, Sequence
+
+if TYPE_CHECKING:
+    from can.typechecking import CanFilter
+
+    from ...hal.can import CanHal
+    from ...host_sim.answering_nodes import AnsweringNodes
 
 DRIVERS = ("stdlib", "python-can-socketcan", "python-can-virtual")
 
 
-def _python_can_on(sock: socket.socket, receive_ids: Any) -> Any:
-    """python-can's SocketcanBus on ``sock`` (an AF_UNIX end) instead of a new AF_CAN socket."""
+#: The receive-timestamp options of <asm-generic/socket.h> (the same numbers on x86-64 and on ARM): python-can's
+#: socketcan bus asks for SO_TIMESTAMPNS (nanoseconds, ``struct timespec``); SO_TIMESTAMP is the microsecond one
+#: (``struct timeval``), which qemu-user 7.2 translates, options and control messages both.
+SO_TIMESTAMPNS = 35
+SO_TIMESTAMP = 29
+
+
+def refuses_timestamp_ns(sock: socket.socket) -> bool:
+    """Whether ``sock`` refuses SO_TIMESTAMPNS with ENOPROTOOPT: qemu-user 7.2 (``qemu-arm``) does, for every
+    socket, because its setsockopt translation has no case for the option; a Linux kernel takes it. The probe
+    sets the option that python-can sets next anyway."""
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    except OSError as exc:
+        if exc.errno == errno.ENOPROTOOPT:
+            return True
+        raise
+    return False
+
+
+def _python_can_on(sock: socket.socket, receive_ids: Sequence[int]) -> tuple[Any, str]:
+    """python-can's SocketcanBus on ``sock`` (an AF_UNIX end) instead of a new AF_CAN socket, and the receive
+    timestamp option it runs with: ``"SO_TIMESTAMPNS"``, its own, or ``"SO_TIMESTAMP"`` where the socket refuses
+    that one (under qemu-user).
+
+    The substitution, for counting only: python-can reads the option's number from its module
+    ``can.interfaces.socketcan.constants`` both where it sets the option (``SocketcanBus.__init__``) and where it
+    checks the control message's type (``capture_message``), so that one constant is set to SO_TIMESTAMP for the
+    process. Every line of python-can's send and receive path runs as it does on a kernel: ``recvmsg`` with the
+    same ancillary buffer, one control message of the same size (8 bytes on armhf: two 32-bit fields) unpacked by
+    the same struct. What differs is the value: microseconds read as nanoseconds, so a frame's ``timestamp``
+    loses its fraction of a second, and the HAL's round-trip sample (``msg.timestamp - t_sent``) is negative and
+    not stored (docs/target-budget.md says what that leaves out of the count).
+    """
+    from can.interfaces.socketcan import constants as pc_constants
     from can.interfaces.socketcan import socketcan as pc_socketcan
 
+    option = "SO_TIMESTAMPNS"
+    if refuses_timestamp_ns(sock):
+        pc_constants.SO_TIMESTAMPNS = SO_TIMESTAMP
+        option = "SO_TIMESTAMP"
     logging.getLogger("can").setLevel(logging.CRITICAL)  # its CAN socket options fail on AF_UNIX, by design here
     made, bound = pc_socketcan.create_socket, pc_socketcan.bind_socket
-    pc_socketcan.create_socket = lambda: sock  # type: ignore[assignment]
-    pc_socketcan.bind_socket = lambda s, channel="can0": None  # type: ignore[assignment]
+
+    def create_socket() -> socket.socket:
+        return sock
+
+    def bind_socket(s: socket.socket, channel: str = "can0") -> None:
+        """Already connected: the socketpair has no address to bind."""
+
+    pc_socketcan.create_socket, pc_socketcan.bind_socket = create_socket, bind_socket
     try:
-        filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in receive_ids]
-        return pc_socketcan.SocketcanBus(channel="sp0", can_filters=filters, ignore_rx_error_frames=True)
+        filters: list[CanFilter] = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in receive_ids]
+        return pc_socketcan.SocketcanBus(channel="sp0", can_filters=filters, ignore_rx_error_frames=True), option
     finally:
         pc_socketcan.create_socket, pc_socketcan.bind_socket = made, bound
 
 
-def build(driver: str) -> tuple[Any, Any, list[Any]]:
-    """(the CAN HAL, configured and active; the peer; the buses to shut down) for ``driver``."""
+class _Bus(Protocol):
+    """What this module needs of a bus besides what the HAL does with it: a python-can bus or the stdlib one."""
+
+    def shutdown(self) -> None: ...
+
+
+@dataclass
+class Rig:
+    """The CAN HAL (configured and active) on one driver, its peer, the buses to shut down, and the receive
+    timestamp option python-can's socketcan bus runs with (None for the other drivers)."""
+
+    hal: CanHal
+    nodes: AnsweringNodes
+    buses: list[_Bus]
+    timestamp_option: str | None = None
+
+    def close(self) -> None:
+        """The HAL, then every bus."""
+        self.hal.close()
+        for bus in self.buses:
+            bus.shutdown()
+
+
+def build(driver: str) -> Rig:
+    """The rig of ``driver``: the HAL on its bus, against the simulated driver nodes."""
     from ...firmware.rt.clock import LockstepClock
     from ...hal.can import CanHal
     from ...hal.can.protocol import CMD_IDS, FEEDBACK_IDS, STATUS_IDS
@@ -67,28 +141,34 @@ def build(driver: str) -> tuple[Any, Any, list[Any]]:
 
     cfg = load_full_config(None)
     rx_ids = (*FEEDBACK_IDS, *STATUS_IDS)
+    option: str | None = None
+    fw: _Bus
+    peer_bus: _Bus
     if driver == "python-can-virtual":
         import can
 
         channel = "can-cycle"
-        flt = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in rx_ids]
+        flt: list[CanFilter] = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in rx_ids]
         fw = can.Bus(interface="virtual", channel=channel, can_filters=flt)
         peer_bus = can.Bus(interface="virtual", channel=channel,
                            can_filters=[{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in CMD_IDS])
         nodes = AnsweringNodes(peer_bus, message=can.Message)
     else:
         a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-        fw = StdlibCanBus("sp0", rx_ids, sock=a) if driver == "stdlib" else _python_can_on(a, rx_ids)
+        if driver == "stdlib":
+            fw = StdlibCanBus("sp0", rx_ids, sock=a)
+        else:
+            fw, option = _python_can_on(a, rx_ids)
         peer_bus = StdlibCanBus("sp0", CMD_IDS, sock=b)
         nodes = AnsweringNodes(peer_bus)
     nodes.heartbeat()
     hal = CanHal(cfg, LockstepClock(cfg.loop.period_s), bus=fw, pump=nodes.poll)
     hal.configure()
     hal.activate()
-    return hal, nodes, [fw, peer_bus]
+    return Rig(hal, nodes, [fw, peer_bus], option)
 
 
-def run_cycles(hal: Any, n: int, counts: list[int]) -> int:
+def run_cycles(hal: CanHal, n: int, counts: list[int]) -> int:
     """``n`` cycles; returns how many read fresh feedback."""
     duties = [0.1, -0.2, 0.3, -0.4]
     write, read, tick = hal.write, hal.read, hal.wait_tick
@@ -121,19 +201,19 @@ def main(argv: list[str] | None = None) -> int:
         if importlib.util.find_spec("can") is None:
             print(f"can_cycle: --driver {a.driver} needs python-can (pip install python-can)", file=sys.stderr)
             return 2
-    hal, nodes, buses = build(a.driver)
+    rig = build(a.driver)
+    hal = rig.hal
     counts = [0] * 4
     try:
         run_cycles(hal, a.warmup, counts)
         fresh = run_cycles(hal, a.cycles, counts)
         stats = hal.stats()
     finally:
-        hal.close()
-        for bus in buses:
-            bus.shutdown()
+        rig.close()
     report = {"driver": a.driver, "cycles": a.cycles, "warmup": a.warmup, "fresh_reads": fresh,
               "frames_sent": stats["frames_sent"], "frames_received": stats["frames_received"],
-              "rejected": stats["rejected"], "pairs_answered": nodes.pairs, "counts": counts}
+              "rejected": stats["rejected"], "pairs_answered": rig.nodes.pairs, "counts": counts,
+              "rtt_samples": hal.rtt_count, "timestamp_option": rig.timestamp_option}
     if a.json:
         print(json.dumps(report))
     else:

@@ -20,7 +20,8 @@ The pieces:
   they cancel, without a marker in the guest code (a marker would itself be instructions, and it would need
   the interpreter to call into the plugin). ``N`` is a multiple of the telemetry drain interval, so both runs
   hold whole drains. ``PYTHONHASHSEED=0``: string hashes, and with them dict and set layouts, are the same in
-  every run, so the count is repeatable to the instruction (``--repeat 2`` shows it).
+  every run, so a loop configuration's count repeats to the instruction (``--repeat 2`` shows it); the CAN
+  configurations, whose HAL waits on the wall clock, repeat within about 0.1 % (docs/target-budget.md).
 * **the guest**: Debian's armhf root (``tools/target/armv7.sh`` builds ``build/armhf-root``), run as a prefix
   (``qemu-arm -L ROOT``), with the project tree, NI's ``nifpga`` and ``future`` (pure Python) and an armhf build
   of ``host_sim/nifpga_c`` (``arm-linux-gnueabihf-gcc``) copied under ``ROOT/opt/mwomr-insn``.
@@ -75,11 +76,11 @@ CONFIGS: dict[str, str] = {
 #: The configurations that need the armhf libNiFpga.so, and those that need python-can in the guest.
 NIFPGA_CONFIGS = tuple(c for c in CONFIGS if c.startswith("nifpga"))
 PYTHON_CAN_CONFIGS = ("can-python-can",)
-#: python-can's socketcan bus sets SO_TIMESTAMPNS on its socket; qemu-arm 7.2 refuses the option (ENOPROTOOPT), so
-#: that configuration cannot run under qemu-user: a skip with this reason, not a failure of the gate.
-QEMU_NO_TIMESTAMPNS = "SO_TIMESTAMPNS, 1) | OSError: [Errno 92] Protocol not available"
-PYTHON_CAN_UNDER_QEMU = ("not countable under qemu-user: python-can's socketcan bus sets SO_TIMESTAMPNS, which "
-                         "qemu-arm 7.2 refuses (OSError 92, Protocol not available)")
+#: python-can's socketcan bus sets SO_TIMESTAMPNS on its socket, which qemu-arm 7.2 refuses (ENOPROTOOPT): under
+#: qemu-user the count's harness (can_cycle.py) has it use SO_TIMESTAMP instead, and the row says so.
+TIMESTAMP_NOTE = ("python-can's receive timestamps are SO_TIMESTAMP here (qemu-user refuses SO_TIMESTAMPNS): its "
+                  "send and receive path runs line for line, the HAL's round-trip samples are not stored "
+                  "(docs/target-budget.md)")
 
 # -- the projection ---------------------------------------------------------------------------------------------
 #: The myRIO-1900's processor clock [Hz] (Xilinx Zynq-7010, dual Cortex-A9).
@@ -363,7 +364,8 @@ def count_config(st: Stage, config: str, cycles: int, plugin: Path) -> dict[str,
     return {"config": config, "insns_per_cycle": (b.insns - a.insns) / cycles, "cycles": cycles,
             "count_n": a.insns, "count_2n": b.insns, "startup_insns": 2 * a.insns - b.insns,
             "guest_python": summary["python"], "guest_machine": summary["machine"],
-            "final_state": summary["final_state"], "hot_path": summary.get("hot_path")}
+            "final_state": summary["final_state"], "hot_path": summary.get("hot_path"),
+            "rtt_samples_2n": summary.get("rtt_samples"), "timestamp_option": summary.get("timestamp_option")}
 
 
 #: Where count reports are kept, by the digest of everything a count depends on (:func:`inputs_digest`).
@@ -405,7 +407,7 @@ def count_all(configs: Sequence[str], cycles: int, root: Path = DEFAULT_ROOT, re
     if reuse and repeat == 1 and cached.is_file():
         report = json.loads(cached.read_text())
         report["reused"] = str(cached)
-        say(f"insn: the counts of these inputs are in {cached} (a count repeats exactly): reused")
+        say(f"insn: the counts of these inputs are in {cached} (a count does not move with the load): reused")
         return report
     t0 = time.monotonic()
     st = stage(root)
@@ -427,12 +429,7 @@ def count_all(configs: Sequence[str], cycles: int, root: Path = DEFAULT_ROOT, re
                 runs.append(count_config(st, name, cycles, plugin))
         except (RuntimeError, subprocess.TimeoutExpired, ValueError, KeyError) as exc:
             # A configuration whose guest run fails is reported (the gate fails on it) and the others still counted.
-            why = " ".join(str(exc).split())[-600:]
-            if name in PYTHON_CAN_CONFIGS and QEMU_NO_TIMESTAMPNS in why:
-                skipped[name] = PYTHON_CAN_UNDER_QEMU
-                say(f"insn: {name} skipped: {PYTHON_CAN_UNDER_QEMU}")
-                continue
-            failed[name] = why
+            failed[name] = " ".join(str(exc).split())[-600:]
             say(f"insn: {name} FAILED: {failed[name]}")
             continue
         row = runs[0]
@@ -445,6 +442,7 @@ def count_all(configs: Sequence[str], cycles: int, root: Path = DEFAULT_ROOT, re
               "cycles": cycles, "method": "difference of N and 2N cycles, PYTHONHASHSEED=0",
               "cpu_hz": CPU_HZ, "cpi_band": list(CPI_BAND), "configs": rows, "skipped": skipped,
               "failed": failed, "inputs_digest": digest, "wall_s": time.monotonic() - t0}
+    report["can_ratio"] = can_ratio(report)
     if not failed:  # only a whole count is kept for reuse
         CACHE_DIR.mkdir(parents=True, exist_ok=True)
         cached.write_text(json.dumps(report, indent=2) + "\n")
@@ -523,6 +521,53 @@ def baseline_record(report: dict[str, Any]) -> dict[str, Any]:
             "skipped": dict(report.get("skipped", {}))}
 
 
+def merge_baseline(base: dict[str, Any], record: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with the configurations of ``record`` (a partial count) replaced, and removed from its skipped
+    ones. Refuses (ValueError) a record taken on another QEMU or guest CPython: a baseline is of one version."""
+    for key in ("qemu", "guest_python"):
+        if base.get(key) != record.get(key):
+            raise ValueError(f"the baseline's {key} is {base.get(key)!r}, this count's {record.get(key)!r}: refresh "
+                             "every configuration (gate --refresh without --config)")
+    out = dict(base)
+    out["configs"] = {**base["configs"], **record["configs"]}
+    out["skipped"] = {k: v for k, v in {**base.get("skipped", {}), **record.get("skipped", {})}.items()
+                      if k not in out["configs"]}
+    return out
+
+
+def _refresh(path: Path, report: dict[str, Any], partial: bool) -> int:
+    """Write the baseline from ``report`` (merged into the existing one where ``partial``); 1 if anything failed
+    to count (nothing written)."""
+    print(format_text(report))
+    if report.get("failed"):
+        print(f"insn: FAIL: not written: {', '.join(report['failed'])} could not be counted")
+        return 1
+    record = baseline_record(report)
+    stamp = (f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, gate --refresh"
+             f"{' --config ' + ' --config '.join(record['configs']) if partial else ''} "
+             f"(load average {os.getloadavg()[0]:.1f})")
+    if report.get("reused"):
+        stamp += f", the count of the same inputs in {Path(str(report['reused'])).name}"
+    if partial:
+        base = load_baseline(path)
+        try:
+            record = merge_baseline(base, record)
+        except ValueError as exc:
+            print(f"insn: FAIL: not written: {exc}")
+            return 1
+        record["counted"] = f"{base.get('counted', '?')}; {', '.join(report_configs(report))}: {stamp}"
+    else:
+        record["counted"] = stamp
+    path.write_text(json.dumps(record, indent=2) + "\n")
+    print(f"insn: baseline written to {path}: commit it with the reason")
+    return 0
+
+
+def report_configs(report: dict[str, Any]) -> list[str]:
+    """The configurations a report counted, in its order."""
+    return [str(r["config"]) for r in report["configs"]]
+
+
 def report_from_baseline(path: Optional[Path] = None) -> dict[str, Any]:
     """A count report made of the baseline's counts (default: the committed one; no count taken now), each with
     its projection: what ``mwomr bench`` shows where the counter cannot run. ``"source"`` says where they come
@@ -542,8 +587,31 @@ def report_source(report: dict[str, Any]) -> str:
     if report.get("source"):
         return str(report["source"])
     if report.get("reused"):
-        return f"a count of these same inputs, reused from {report['reused']} (a count repeats exactly)"
+        return f"a count of these same inputs, reused from {report['reused']} (a count does not move with the load)"
     return "counted now"
+
+
+def can_ratio(report: dict[str, Any]) -> Optional[dict[str, Any]]:
+    """python-can's count per cycle over the stdlib driver's, where both were counted (in one run or one
+    baseline), with the timestamp option python-can ran with; else None."""
+    rows = {r["config"]: r for r in report["configs"]}
+    std, pcan = rows.get("can-stdlib"), rows.get("can-python-can")
+    if std is None or pcan is None:
+        return None
+    a, b = float(std["insns_per_cycle"]), float(pcan["insns_per_cycle"])
+    return {"stdlib": a, "python_can": b, "ratio": b / a, "timestamp_option": pcan.get("timestamp_option")}
+
+
+def can_ratio_line(report: dict[str, Any]) -> Optional[str]:
+    """The ratio for people, or None."""
+    r = can_ratio(report)
+    if r is None:
+        return None
+    line = (f"CAN I/O per cycle: the stdlib driver {r['stdlib']:.0f} instructions beside python-can's "
+            f"{r['python_can']:.0f} ({r['ratio']:.2f}x)")
+    if r["timestamp_option"] == "SO_TIMESTAMP":
+        line += f"; {TIMESTAMP_NOTE}"
+    return line
 
 
 # -- the text report --------------------------------------------------------------------------------------------
@@ -569,11 +637,9 @@ def format_text(report: dict[str, Any]) -> str:
         out.append(f"  {name:<18}{why}")
     for name, why in report.get("failed", {}).items():
         out.append(f"  {name:<18}FAILED: {why}")
-    counts = {r["config"]: r["insns_per_cycle"] for r in report["configs"]}
-    if "can-stdlib" in counts and "can-python-can" in counts:
-        std, pcan = counts["can-stdlib"], counts["can-python-can"]
-        out.append(f"  CAN I/O per cycle: the stdlib driver {std:.0f} instructions beside python-can's {pcan:.0f} "
-                   f"({pcan / std:.2f}x)")
+    line = can_ratio_line(report)
+    if line is not None:
+        out.append(f"  {line}")
     out.append(f"  source: {report_source(report)}")
     return "\n".join(out)
 
@@ -604,6 +670,9 @@ def format_markdown(report: dict[str, Any]) -> str:
             return ", ".join(ok) or "none of " + "/".join(str(h) for h in RATES_HZ) + " Hz"
         out.append(f"| `{r['config']}` | {fits(hi_us, 0.5)} | {fits(hi_us, BUDGET_SHARE)} | "
                    f"{fits(lo_us, BUDGET_SHARE)} |")
+    line = can_ratio_line(report)
+    if line is not None:
+        out += ["", line + "."]
     return "\n".join(out)
 
 
@@ -652,11 +721,14 @@ def _check_args(a: argparse.Namespace) -> Optional[str]:
             return f"--tolerance {a.tolerance}: must be a fraction > 0 (0.10 is 10 %)"
         if a.refresh and a.current is not None:
             return "--refresh counts now: not with --current"
-        if not a.refresh:
+        if not a.refresh or a.config:  # a partial refresh keeps the other configurations' baseline
             try:
-                load_baseline(a.baseline)
+                base = load_baseline(a.baseline)
             except BaselineError as exc:
                 return f"--baseline {exc}"
+            if a.refresh and a.cycles != base.get("cycles", a.cycles):
+                return (f"--cycles {a.cycles}: the baseline {a.baseline} was counted with N = {base['cycles']}; "
+                        "a partial refresh (--config) must use the same N")
         if a.current is not None and not a.current.is_file():
             return f"--current {a.current}: no such file"
     return None
@@ -689,15 +761,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(json.dumps(report, indent=2) if a.json else format_markdown(report) if a.markdown
               else format_text(report))
         return 0
-    if a.refresh and report.get("failed"):
-        print(format_text(report))
-        print(f"insn: FAIL: not written: {', '.join(report['failed'])} could not be counted")
-        return 1
     if a.refresh:
-        a.baseline.write_text(json.dumps(baseline_record(report), indent=2) + "\n")
-        print(format_text(report))
-        print(f"insn: baseline written to {a.baseline}: commit it with the reason")
-        return 0
+        return _refresh(a.baseline, report, partial=bool(a.config))
     base = load_baseline(a.baseline)
     current = {r["config"]: float(r["insns_per_cycle"]) for r in report["configs"]}
     fails, notes = gate(current, {k: float(v) for k, v in base["configs"].items()}, a.tolerance)

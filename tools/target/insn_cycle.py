@@ -152,19 +152,19 @@ def run_can(config: str, driver: str, cycles: int) -> dict:
 
     from mwomr.tools.target import can_cycle
 
-    hal, nodes, buses = can_cycle.build(driver)
+    rig = can_cycle.build(driver)
+    hal = rig.hal
     counts = [0] * 4
     try:
         fresh = can_cycle.run_cycles(hal, cycles, counts)
         stats = hal.stats()
     finally:
-        hal.close()
-        for bus in buses:
-            bus.shutdown()
+        rig.close()
     ok = fresh == cycles and stats["rejected"] == 0  # else the count would not be of the hot path
     return {"config": config, "cycles": cycles, "final_state": "RUNNING" if ok else "FAULT", "hal": "can",
             "driver": driver, "fresh_reads": fresh, "localization": None, "telemetry_to_disk": False,
-            "hot_path": None, "python": platform.python_version(), "machine": platform.machine()}
+            "hot_path": None, "rtt_samples": hal.rtt_count, "timestamp_option": rig.timestamp_option,
+            "python": platform.python_version(), "machine": platform.machine()}
 
 
 def main(argv: list[str] | None = None) -> int:
