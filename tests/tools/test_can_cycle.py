@@ -69,7 +69,8 @@ def test_python_can_on_the_fallback_runs_the_same_cycles_as_the_stdlib_driver(mo
     monkeypatch.setattr(can_cycle, "refuses_timestamp_ns", lambda sock: True)  # as under qemu-user
     assert can_cycle.main(["--driver", "python-can-socketcan", *argv]) == 0
     pcan = json.loads(capsys.readouterr().out)
-    assert pcan["timestamp_option"] == "SO_TIMESTAMP" and constants.SO_TIMESTAMPNS == can_cycle.SO_TIMESTAMP
+    assert pcan["timestamp_option"] == "SO_TIMESTAMP"
+    assert constants.SO_TIMESTAMPNS == can_cycle.SO_TIMESTAMPNS  # python-can's own again once the rig is closed
     for key in ("fresh_reads", "frames_sent", "frames_received", "rejected", "pairs_answered", "counts"):
         assert pcan[key] == std[key], key
     # The one difference, stated in docs/target-budget.md: microseconds read as nanoseconds make every round trip
@@ -88,3 +89,20 @@ def test_python_can_keeps_its_own_option_where_the_socket_takes_it(capsys):
     report = json.loads(capsys.readouterr().out)
     assert report["timestamp_option"] == "SO_TIMESTAMPNS" and constants.SO_TIMESTAMPNS == can_cycle.SO_TIMESTAMPNS
     assert report["rtt_samples"] > 0
+
+
+def test_the_substitute_leaves_out_little_of_python_cans_cycle(capsys):
+    # What the count's SO_TIMESTAMP substitute changes in python-can's cycle, in byte codes on this host: the HAL's
+    # round-trip store, skipped; everything else is the same lines. A count of executed byte codes, not a time.
+    pytest.importorskip("can", reason="python-can is not installed here")
+    import json
+
+    argv = ["--driver", "python-can-socketcan", "--cycles", "50", "--warmup", "5", "--bytecodes", "--json"]
+    assert can_cycle.main(argv) == 0
+    own = json.loads(capsys.readouterr().out)
+    assert can_cycle.main([*argv, "--timestamps", "SO_TIMESTAMP"]) == 0
+    sub = json.loads(capsys.readouterr().out)
+    assert own["timestamp_option"] == "SO_TIMESTAMPNS" and sub["timestamp_option"] == "SO_TIMESTAMP"
+    left_out = own["bytecodes_per_cycle"] - sub["bytecodes_per_cycle"]
+    assert 0 < left_out < 0.015 * own["bytecodes_per_cycle"]
+    assert can_cycle.main(["--driver", "stdlib", "--timestamps", "SO_TIMESTAMP"]) == 2  # only for python-can

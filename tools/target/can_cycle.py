@@ -3,7 +3,7 @@ the two driver nodes: an entry point for counting instructions per cycle (qemu-u
 kernel has no AF_CAN.
 
     python -m mwomr.tools.target.can_cycle [--driver stdlib|python-can-socketcan|python-can-virtual]
-        [--cycles 1000] [--warmup 100] [--json]
+        [--cycles 1000] [--warmup 100] [--timestamps auto|SO_TIMESTAMP] [--bytecodes] [--json]
 
 A cycle is what the loop calls on the HAL: ``write`` (pack and send both command frames), ``read`` (drain and
 decode both feedback frames and, every tenth cycle, both status frames) and ``wait_tick`` (a lockstep clock: no
@@ -24,6 +24,10 @@ The drivers, and why they are the fairest like-for-like without AF_CAN:
   ``Message`` per frame): what the host's tests use, for reference; its peer uses python-can too, so it is not
   like-for-like.
 
+Under qemu-user python-can's socketcan bus cannot have its SO_TIMESTAMPNS (qemu-arm 7.2 refuses the option), so
+it runs on SO_TIMESTAMP there (:func:`_python_can_on` says what that changes); ``--timestamps SO_TIMESTAMP`` forces
+the same on a kernel, and ``--bytecodes`` counts the byte codes of the measured cycles, to compare the two.
+
 For a count per cycle, count two runs that differ only in ``--cycles`` and divide the difference by the difference
 of cycles: start-up (imports, configuration) cancels. Exit status: 0 done (the report on stdout), 1 the HAL saw
 stale or rejected feedback (the count would not be of the hot path), 2 bad input.
@@ -38,7 +42,8 @@ import logging
 import socket
 import sys
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Protocol, Sequence
+from types import FrameType
+from typing import TYPE_CHECKING, Any, Callable, Protocol, Sequence
 
 if TYPE_CHECKING:
     from can.typechecking import CanFilter
@@ -69,10 +74,12 @@ def refuses_timestamp_ns(sock: socket.socket) -> bool:
     return False
 
 
-def _python_can_on(sock: socket.socket, receive_ids: Sequence[int]) -> tuple[Any, str]:
+def _python_can_on(sock: socket.socket, receive_ids: Sequence[int], substitute: bool = False
+                   ) -> tuple[Any, str, Callable[[], None]]:
     """python-can's SocketcanBus on ``sock`` (an AF_UNIX end) instead of a new AF_CAN socket, and the receive
-    timestamp option it runs with: ``"SO_TIMESTAMPNS"``, its own, or ``"SO_TIMESTAMP"`` where the socket refuses
-    that one (under qemu-user).
+    timestamp option it runs with (``"SO_TIMESTAMPNS"``, its own, or ``"SO_TIMESTAMP"`` where the socket refuses
+    that one (under qemu-user) or where ``substitute`` asks for it (to compare the two on a kernel)), and what
+    undoes the substitution once the bus is shut down.
 
     The substitution, for counting only: python-can reads the option's number from its module
     ``can.interfaces.socketcan.constants`` both where it sets the option (``SocketcanBus.__init__``) and where it
@@ -86,8 +93,12 @@ def _python_can_on(sock: socket.socket, receive_ids: Sequence[int]) -> tuple[Any
     from can.interfaces.socketcan import constants as pc_constants
     from can.interfaces.socketcan import socketcan as pc_socketcan
 
-    option = "SO_TIMESTAMPNS"
-    if refuses_timestamp_ns(sock):
+    option, own = "SO_TIMESTAMPNS", pc_constants.SO_TIMESTAMPNS
+
+    def restore() -> None:
+        pc_constants.SO_TIMESTAMPNS = own
+
+    if substitute or refuses_timestamp_ns(sock):
         pc_constants.SO_TIMESTAMPNS = SO_TIMESTAMP
         option = "SO_TIMESTAMP"
     logging.getLogger("can").setLevel(logging.CRITICAL)  # its CAN socket options fail on AF_UNIX, by design here
@@ -102,7 +113,8 @@ def _python_can_on(sock: socket.socket, receive_ids: Sequence[int]) -> tuple[Any
     pc_socketcan.create_socket, pc_socketcan.bind_socket = create_socket, bind_socket
     try:
         filters: list[CanFilter] = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in receive_ids]
-        return pc_socketcan.SocketcanBus(channel="sp0", can_filters=filters, ignore_rx_error_frames=True), option
+        return (pc_socketcan.SocketcanBus(channel="sp0", can_filters=filters, ignore_rx_error_frames=True), option,
+                restore)
     finally:
         pc_socketcan.create_socket, pc_socketcan.bind_socket = made, bound
 
@@ -122,16 +134,22 @@ class Rig:
     nodes: AnsweringNodes
     buses: list[_Bus]
     timestamp_option: str | None = None
+    undo: Callable[[], None] | None = None
 
     def close(self) -> None:
-        """The HAL, then every bus."""
-        self.hal.close()
-        for bus in self.buses:
-            bus.shutdown()
+        """The HAL, then every bus, then python-can's timestamp option back to its own."""
+        try:
+            self.hal.close()
+            for bus in self.buses:
+                bus.shutdown()
+        finally:
+            if self.undo is not None:
+                self.undo()
 
 
-def build(driver: str) -> Rig:
-    """The rig of ``driver``: the HAL on its bus, against the simulated driver nodes."""
+def build(driver: str, substitute_timestamps: bool = False) -> Rig:
+    """The rig of ``driver``: the HAL on its bus, against the simulated driver nodes (``substitute_timestamps``:
+    python-can's socketcan bus on SO_TIMESTAMP even where the socket takes SO_TIMESTAMPNS)."""
     from ...firmware.rt.clock import LockstepClock
     from ...hal.can import CanHal
     from ...hal.can.protocol import CMD_IDS, FEEDBACK_IDS, STATUS_IDS
@@ -142,6 +160,7 @@ def build(driver: str) -> Rig:
     cfg = load_full_config(None)
     rx_ids = (*FEEDBACK_IDS, *STATUS_IDS)
     option: str | None = None
+    undo: Callable[[], None] | None = None
     fw: _Bus
     peer_bus: _Bus
     if driver == "python-can-virtual":
@@ -158,14 +177,36 @@ def build(driver: str) -> Rig:
         if driver == "stdlib":
             fw = StdlibCanBus("sp0", rx_ids, sock=a)
         else:
-            fw, option = _python_can_on(a, rx_ids)
+            fw, option, undo = _python_can_on(a, rx_ids, substitute_timestamps)
         peer_bus = StdlibCanBus("sp0", CMD_IDS, sock=b)
         nodes = AnsweringNodes(peer_bus)
     nodes.heartbeat()
     hal = CanHal(cfg, LockstepClock(cfg.loop.period_s), bus=fw, pump=nodes.poll)
     hal.configure()
     hal.activate()
-    return Rig(hal, nodes, [fw, peer_bus], option)
+    return Rig(hal, nodes, [fw, peer_bus], option, undo)
+
+
+def bytecodes_of(fn: Callable[[], object]) -> int:
+    """The byte codes CPython executes in Python frames while ``fn`` runs (``sys.settrace`` with opcode events;
+    C code is not seen, and the trace makes it many times slower): a count of the interpreter's work that, unlike
+    a time, the load of the machine does not move."""
+    n = 0
+
+    def tracer(frame: FrameType, event: str, arg: object) -> Callable[..., object]:
+        nonlocal n
+        frame.f_trace_opcodes = True
+        if event == "opcode":
+            n += 1
+        return tracer
+
+    old = sys.gettrace()
+    sys.settrace(tracer)
+    try:
+        fn()
+    finally:
+        sys.settrace(old)
+    return n
 
 
 def run_cycles(hal: CanHal, n: int, counts: list[int]) -> int:
@@ -187,6 +228,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--driver", choices=DRIVERS, default="stdlib")
     ap.add_argument("--cycles", type=int, default=1000, help="[cycles] measured (>= 1)")
     ap.add_argument("--warmup", type=int, default=100, help="[cycles] before them (>= 0)")
+    ap.add_argument("--timestamps", choices=("auto", "SO_TIMESTAMP"), default="auto",
+                    help="python-can-socketcan's receive timestamps: auto (its own SO_TIMESTAMPNS unless the socket "
+                         "refuses it, as under qemu-user) or SO_TIMESTAMP (the count's substitute, forced)")
+    ap.add_argument("--bytecodes", action="store_true",
+                    help="also count the byte codes per measured cycle (sys.settrace; slow)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     if a.cycles < 1:
@@ -195,18 +241,29 @@ def main(argv: list[str] | None = None) -> int:
     if a.warmup < 0:
         print(f"can_cycle: --warmup {a.warmup}: must be 0 or more", file=sys.stderr)
         return 2
+    if a.timestamps != "auto" and a.driver != "python-can-socketcan":
+        print(f"can_cycle: --timestamps {a.timestamps}: only for --driver python-can-socketcan", file=sys.stderr)
+        return 2
     if a.driver.startswith("python-can"):
         import importlib.util
 
         if importlib.util.find_spec("can") is None:
             print(f"can_cycle: --driver {a.driver} needs python-can (pip install python-can)", file=sys.stderr)
             return 2
-    rig = build(a.driver)
+    rig = build(a.driver, substitute_timestamps=a.timestamps == "SO_TIMESTAMP")
     hal = rig.hal
     counts = [0] * 4
+    measured = [0]
     try:
         run_cycles(hal, a.warmup, counts)
-        fresh = run_cycles(hal, a.cycles, counts)
+
+        def cycles() -> None:
+            measured[0] = run_cycles(hal, a.cycles, counts)
+
+        codes = bytecodes_of(cycles) if a.bytecodes else None
+        if codes is None:
+            cycles()
+        fresh = measured[0]
         stats = hal.stats()
     finally:
         rig.close()
@@ -214,6 +271,8 @@ def main(argv: list[str] | None = None) -> int:
               "frames_sent": stats["frames_sent"], "frames_received": stats["frames_received"],
               "rejected": stats["rejected"], "pairs_answered": rig.nodes.pairs, "counts": counts,
               "rtt_samples": hal.rtt_count, "timestamp_option": rig.timestamp_option}
+    if codes is not None:
+        report["bytecodes_per_cycle"] = codes / a.cycles
     if a.json:
         print(json.dumps(report))
     else:
