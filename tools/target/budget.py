@@ -199,7 +199,8 @@ def measure(cfg: Config, cycles: int, hal_factory: Optional[Callable[[Config, An
             loop.finish()
             loop.ring.drain(sink)
     finally:
-        stats = hal.stats() if callable(getattr(hal, "stats", None)) else {}
+        stats_of = getattr(hal, "stats", None)  # not every HAL has stats (HalLike does not require it)
+        stats: dict[str, Any] = stats_of() if callable(stats_of) else {}
         close_hal(hal)
     ts = sorted(x / 1000.0 for x in busy[:n])
     period_us = float(c.loop.period_s) * 1e6

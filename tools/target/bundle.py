@@ -46,7 +46,7 @@ import tarfile
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Callable, Sequence
 
 from ...firmware.target import PYTHON_FLOOR, TARGET_GLIBC, bundled_requirements
 from . import elf
@@ -425,7 +425,7 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def make_bundle(spec: BundleSpec, log=print) -> dict:  # type: ignore[no-untyped-def]
+def make_bundle(spec: BundleSpec, log: Callable[[str], None] = print) -> dict[str, Any]:
     """Validate, unpack and check the interpreter, build and fetch the wheels, and pack the tarball.
 
     Returns the manifest (also written as ``bundle.json`` in the tarball). Raises BundleError on bad input.

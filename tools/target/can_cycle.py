@@ -46,6 +46,7 @@ from types import FrameType
 from typing import TYPE_CHECKING, Any, Callable, Protocol, Sequence
 
 if TYPE_CHECKING:
+    from _typeshed import TraceFunction
     from can.typechecking import CanFilter
 
     from ...hal.can import CanHal
@@ -107,7 +108,7 @@ def _python_can_on(sock: socket.socket, receive_ids: Sequence[int], substitute: 
     def create_socket() -> socket.socket:
         return sock
 
-    def bind_socket(s: socket.socket, channel: str = "can0") -> None:
+    def bind_socket(sock: socket.socket, channel: str = "can0") -> None:
         """Already connected: the socketpair has no address to bind."""
 
     pc_socketcan.create_socket, pc_socketcan.bind_socket = create_socket, bind_socket
@@ -193,7 +194,7 @@ def bytecodes_of(fn: Callable[[], object]) -> int:
     a time, the load of the machine does not move."""
     n = 0
 
-    def tracer(frame: FrameType, event: str, arg: object) -> Callable[..., object]:
+    def tracer(frame: FrameType, event: str, arg: object) -> TraceFunction:
         nonlocal n
         frame.f_trace_opcodes = True
         if event == "opcode":

@@ -20,6 +20,11 @@ package the target bundle ships.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # only for the annotations: nothing is imported before the blocker is installed
+    from pathlib import Path
+
 import importlib.abc
 import sys
 
@@ -83,7 +88,7 @@ def libm_probe(n: int = 20000, seed: int = 12345) -> list[float]:
 PROBE_FUNCTIONS = ("sin", "cos", "exp", "atan2", "hypot")
 
 
-def _schemas(root):  # type: ignore[no-untyped-def]
+def _schemas(root: Path) -> tuple[Path, ...]:
     """The full host configuration's schema files, found in the tree (as ``tools.runs.config.schemas`` lists them)."""
     from mwomr.firmware.config import FIRMWARE_SCHEMA
 
@@ -91,7 +96,7 @@ def _schemas(root):  # type: ignore[no-untyped-def]
 
 
 def run(scenario: str, controller: str, seed: int, duration_s: float, hal: str, out_path: str | None,
-        tmpdir: str) -> dict:
+        tmpdir: str) -> dict[str, Any]:
     """Run one closed loop; write its telemetry to ``out_path``; return the summary."""
     import os
     import platform

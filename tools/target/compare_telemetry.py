@@ -15,10 +15,10 @@ import math
 import struct
 import sys
 from array import array
-from typing import Sequence
+from typing import Any, Sequence
 
 
-def _load(path: str) -> array:
+def _load(path: str) -> array[float]:
     a = array("d")
     with open(path, "rb") as fh:
         a.frombytes(fh.read())
@@ -31,21 +31,21 @@ def ulps(a: float, b: float) -> int:
     """Distance in units in the last place between two finite doubles of any sign (0 for equal ones)."""
     if a == b:
         return 0
-    ia = struct.unpack("<q", struct.pack("<d", a))[0]
-    ib = struct.unpack("<q", struct.pack("<d", b))[0]
+    ia: int = struct.unpack("<q", struct.pack("<d", a))[0]
+    ib: int = struct.unpack("<q", struct.pack("<d", b))[0]
     # Map the sign-magnitude bit patterns onto a monotonic integer line.
     ia = ia if ia >= 0 else -(ia & 0x7FFFFFFFFFFFFFFF)
     ib = ib if ib >= 0 else -(ib & 0x7FFFFFFFFFFFFFFF)
     return abs(ia - ib)
 
 
-def compare(a: Sequence[float], b: Sequence[float], columns: Sequence[str], tol: float) -> dict:
+def compare(a: Sequence[float], b: Sequence[float], columns: Sequence[str], tol: float) -> dict[str, Any]:
     """Column by column: rows that differ, the first such row, the largest absolute difference and its ulps."""
     n_cols = len(columns)
     if len(a) % n_cols or len(b) % n_cols:
         raise ValueError(f"file sizes are not whole rows of {n_cols} doubles")
     rows_a, rows_b = len(a) // n_cols, len(b) // n_cols
-    out: dict = {"rows": [rows_a, rows_b], "identical": bytes(memoryview(array("d", a))) == bytes(
+    out: dict[str, Any] = {"rows": [rows_a, rows_b], "identical": bytes(memoryview(array("d", a))) == bytes(
         memoryview(array("d", b))), "columns": {}, "tol": tol}
     exact_cols = {"state", "flags"}
     ok = rows_a == rows_b
@@ -71,7 +71,7 @@ def compare(a: Sequence[float], b: Sequence[float], columns: Sequence[str], tol:
     return out
 
 
-def compare_probe(a: Sequence[float], b: Sequence[float], functions: Sequence[str]) -> dict:
+def compare_probe(a: Sequence[float], b: Sequence[float], functions: Sequence[str]) -> dict[str, Any]:
     """Per libm function: how many of its outputs differ and the largest difference in ulps."""
     n = len(a) // len(functions)
     if len(a) != len(b) or len(a) % len(functions):
@@ -121,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0 if res["within_tol"] else 1
 
 
-def format_report(res: dict) -> str:
+def format_report(res: dict[str, Any]) -> str:
     """The comparison in a few lines for a CI log."""
     lines = [f"rows: {res['rows'][0]} vs {res['rows'][1]}; "
              + ("bit-identical" if res["identical"] else f"{len(res['columns'])} column(s) differ")]

@@ -24,7 +24,7 @@ import re
 import struct
 import sys
 from dataclasses import dataclass, field
-from typing import BinaryIO, Iterable, Iterator, Sequence
+from typing import IO, Iterable, Iterator, Sequence
 
 ELF_MAGIC = b"\x7fELF"
 
@@ -168,7 +168,7 @@ def is_elf(path: str | os.PathLike[str]) -> bool:
         return False
 
 
-def read_elf(path: str | os.PathLike[str], fh: BinaryIO | None = None) -> ElfFile:
+def read_elf(path: str | os.PathLike[str], fh: IO[bytes] | None = None) -> ElfFile:
     """Read the header, interpreter, needed libraries and GNU version needs of one ELF file.
 
     Raises

@@ -405,7 +405,7 @@ def count_all(configs: Sequence[str], cycles: int, root: Path = DEFAULT_ROOT, re
     digest = inputs_digest(root, configs, cycles, qemu_version(exe))
     cached = CACHE_DIR / f"report-{digest}.json"
     if reuse and repeat == 1 and cached.is_file():
-        report = json.loads(cached.read_text())
+        report: dict[str, Any] = json.loads(cached.read_text())
         report["reused"] = str(cached)
         say(f"insn: the counts of these inputs are in {cached} (a count does not move with the load): reused")
         return report
@@ -492,7 +492,8 @@ def gate(current: dict[str, float], baseline: dict[str, float], tolerance: float
     """Compare counts per cycle: (failures, notes). A configuration fails when it grew by more than
     ``tolerance`` of its baseline; one in the baseline but not counted now is a note (it was skipped, with its
     reason), as is one counted but not in the baseline."""
-    fails, notes = [], []
+    fails: list[str] = []
+    notes: list[str] = []
     for name, base in baseline.items():
         if name not in current:
             notes.append(f"{name}: in the baseline, not counted now")

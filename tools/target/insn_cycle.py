@@ -22,6 +22,7 @@ loop that ended in FAULT (a faulted loop skips work) exits 3 so that no count is
 from __future__ import annotations
 
 import sys
+from typing import Any
 
 #: The configurations this script builds, by name: (HAL, localisation mode, telemetry to disk). No EKF on the
 #: loopback HAL: with ``localization.mode = "ekf"`` the world carries the beacon sensor, which needs numpy. On the
@@ -94,7 +95,7 @@ def _nifpga_factory(lib_path: str, tmp: str, cfg):  # type: ignore[no-untyped-de
     return cfg, registry_hal("nifpga")
 
 
-def run(config: str, cycles: int, lib_path: str | None, tmp: str) -> dict:
+def run(config: str, cycles: int, lib_path: str | None, tmp: str) -> dict[str, Any]:
     """Build ``config``'s loop, run ``cycles`` cycles, and return the summary."""
     import platform
     from pathlib import Path
@@ -133,12 +134,13 @@ def run(config: str, cycles: int, lib_path: str | None, tmp: str) -> dict:
                 loop.ring.drain(sink)
             hal.wait_tick()
         final = loop.safety.state.name
-        stats = hal.stats() if callable(getattr(hal, "stats", None)) else {}
+        stats_of = getattr(hal, "stats", None)  # not every HAL has stats (HalLike does not require it)
+        stats: dict[str, Any] = stats_of() if callable(stats_of) else {}
         loop.finish()
         loop.ring.drain(sink)
     finally:
         close_hal(hal)
-        if to_disk:
+        if not isinstance(sink, _NullBlocks):
             sink.store.close()  # the spool's conversion to CSV is after the run, not part of a cycle
     return {"config": config, "cycles": cycles, "drain_every": drain_every, "final_state": final,
             "hal": str(getattr(hal, "name", hal_name)), "hot_path": stats.get("hot_path"), "localization": mode,
@@ -146,7 +148,7 @@ def run(config: str, cycles: int, lib_path: str | None, tmp: str) -> dict:
             "python": platform.python_version(), "machine": platform.machine()}
 
 
-def run_can(config: str, driver: str, cycles: int) -> dict:
+def run_can(config: str, driver: str, cycles: int) -> dict[str, Any]:
     """``cycles`` cycles of the CAN HAL's I/O on ``driver`` (:func:`mwomr.tools.target.can_cycle.run_cycles`)."""
     import platform
 

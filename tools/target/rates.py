@@ -41,6 +41,8 @@ def rate_run(world: str, law: str, period_s: float, duration_s: float = 3.0, see
         cfg = world_config(cfg)
     res = run_case(cfg, "circle", law, seed=seed, duration_s=duration_s, handle_signals=False)
     tel = res.telemetry
+    if tel is None:
+        raise RuntimeError(f"circle, {law}, period {period_s} s: the run kept no telemetry")
     n = tel.shape[0]
     e = np.hypot(tel[:, COL["ex_m"]], tel[:, COL["ey_m"]])
     psi = np.abs(tel[:, COL["epsi_rad"]])
