@@ -184,12 +184,17 @@ def test_projection_arithmetic() -> None:
 # -- in the armhf root ------------------------------------------------------------------------------------------
 
 
-@pytest.mark.slow
-def test_a_configuration_counts_the_same_twice_in_the_armhf_root(tmp_path: Path) -> None:
+def _staged_or_skip(tmp_path: Path) -> tuple[Path, insn.Stage]:
+    """The plugin and the tree staged in the armhf root, or a skip with the reason."""
     plugin = _plugin_or_skip(tmp_path)
     if not (insn.DEFAULT_ROOT / "usr" / "bin" / "python3").exists():
         pytest.skip(f"no armhf root at {insn.DEFAULT_ROOT} (bash tools/target/armv7.sh builds it, as root)")
-    st = insn.stage(insn.DEFAULT_ROOT)
+    return plugin, insn.stage(insn.DEFAULT_ROOT)
+
+
+@pytest.mark.slow
+def test_a_configuration_counts_the_same_twice_in_the_armhf_root(tmp_path: Path) -> None:
+    plugin, st = _staged_or_skip(tmp_path)
     a = insn.count_config(st, "loopback", 64, plugin)
     b = insn.count_config(st, "loopback", 64, plugin)
     assert a["final_state"] != "FAULT"
@@ -361,10 +366,7 @@ def test_a_partial_refresh_with_another_n_is_refused_before_any_work(tmp_path: P
 
 @pytest.mark.slow
 def test_python_can_is_counted_in_the_armhf_root_beside_the_stdlib_driver(tmp_path: Path) -> None:
-    plugin = _plugin_or_skip(tmp_path)
-    if not (insn.DEFAULT_ROOT / "usr" / "bin" / "python3").exists():
-        pytest.skip(f"no armhf root at {insn.DEFAULT_ROOT} (bash tools/target/armv7.sh builds it, as root)")
-    st = insn.stage(insn.DEFAULT_ROOT)
+    plugin, st = _staged_or_skip(tmp_path)
     if not (insn.DEFAULT_ROOT / insn.GUEST_DIR / "site" / "can").is_dir():
         pytest.skip("python-can is not installed on this host, so the guest has none")
     std = insn.count_config(st, "can-stdlib", 32, plugin)

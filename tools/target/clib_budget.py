@@ -30,21 +30,15 @@ def main(argv: list[str] | None = None) -> int:
     if a.cycles < 100:
         print(f"clib_budget: --cycles {a.cycles}: must be at least 100 (a p99 needs 100)", file=sys.stderr)
         return 2
-    from ..errors import CliError
-    from ..runs.config import require_module
-
-    try:
-        require_module("nifpga", "clib_budget")
-    except CliError as exc:
-        print(f"clib_budget: {exc}", file=sys.stderr)
-        return 2
     from ...host_sim.nifpga_c import CompilerNotFound, build_library, install_library, memory_mode, write_bitfile
-    from ..runs.config import load_full_config
+    from ..errors import CliError
+    from ..runs.config import load_full_config, require_module
     from . import budget
 
-    try:
+    try:  # the package first: without it the library is of no use
+        require_module("nifpga", "clib_budget")
         lib = install_library(build_library())
-    except CompilerNotFound as exc:
+    except (CliError, CompilerNotFound) as exc:
         print(f"clib_budget: {exc}", file=sys.stderr)
         return 2
     cfg = load_full_config(a.config)
