@@ -344,8 +344,26 @@ def test_a_partial_refresh_replaces_only_the_configurations_it_counted(tmp_path:
     data = insn.load_baseline(b)
     assert data["configs"] == {"loopback": 100000.0, "nifpga-clib": 51000.0, "can-python-can": 90000.0}
     assert data["skipped"] == {}  # counted now, so no longer skipped
+    assert data["timestamp_options"] == {}  # the stand-in rows name none
     assert data["counted"].startswith("earlier; nifpga-clib, can-python-can: ")
     assert "--config nifpga-clib --config can-python-can" in data["counted"]
+
+
+def test_the_baseline_keeps_python_cans_timestamp_option_for_the_report_made_from_it(tmp_path: Path) -> None:
+    rep = _report({"can-stdlib": 250000.0, "can-python-can": 375000.0})
+    rep["configs"][1]["timestamp_option"] = "SO_TIMESTAMP"
+    record = insn.baseline_record(rep)
+    assert record["timestamp_options"] == {"can-python-can": "SO_TIMESTAMP"}
+    b = tmp_path / "baseline.json"
+    b.write_text(json.dumps(record))
+    line = insn.can_ratio_line(insn.report_from_baseline(b))
+    assert line is not None and "(1.50x)" in line and "SO_TIMESTAMP here" in line
+    # A later partial count of the stdlib row alone keeps python-can's option; one of python-can on a QEMU that
+    # takes SO_TIMESTAMPNS drops it.
+    std_only = insn.baseline_record(_report({"can-stdlib": 251000.0}))
+    assert insn.merge_baseline(record, std_only)["timestamp_options"] == {"can-python-can": "SO_TIMESTAMP"}
+    pcan_own = insn.baseline_record(_report({"can-python-can": 377000.0}))
+    assert insn.merge_baseline(record, pcan_own)["timestamp_options"] == {}
 
 
 def test_a_partial_refresh_on_another_qemu_writes_nothing(tmp_path: Path, monkeypatch, capsys) -> None:

@@ -519,7 +519,10 @@ def baseline_record(report: dict[str, Any]) -> dict[str, Any]:
     return {"qemu": report["qemu"], "guest_python": report["guest_python"], "cycles": report["cycles"],
             "method": report["method"],
             "configs": {r["config"]: r["insns_per_cycle"] for r in report["configs"]},
-            "skipped": dict(report.get("skipped", {}))}
+            "skipped": dict(report.get("skipped", {})),
+            # python-can's receive timestamp option in the count (SO_TIMESTAMP: the harness's substitute)
+            "timestamp_options": {r["config"]: r["timestamp_option"] for r in report["configs"]
+                                  if r.get("timestamp_option")}}
 
 
 def merge_baseline(base: dict[str, Any], record: dict[str, Any]) -> dict[str, Any]:
@@ -531,6 +534,9 @@ def merge_baseline(base: dict[str, Any], record: dict[str, Any]) -> dict[str, An
                              "every configuration (gate --refresh without --config)")
     out = dict(base)
     out["configs"] = {**base["configs"], **record["configs"]}
+    out["timestamp_options"] = {k: v for k, v in {**base.get("timestamp_options", {}),
+                                                  **record.get("timestamp_options", {})}.items()
+                                if k not in record["configs"] or k in record.get("timestamp_options", {})}
     out["skipped"] = {k: v for k, v in {**base.get("skipped", {}), **record.get("skipped", {})}.items()
                       if k not in out["configs"]}
     return out
@@ -575,8 +581,9 @@ def report_from_baseline(path: Optional[Path] = None) -> dict[str, Any]:
     from."""
     path = BASELINE if path is None else path
     base = load_baseline(path)
-    rows = [{"config": name, "insns_per_cycle": float(v), "repeats": [float(v)], "projection": projection(float(v))}
-            for name, v in base["configs"].items()]
+    options = base.get("timestamp_options", {})
+    rows = [{"config": name, "insns_per_cycle": float(v), "repeats": [float(v)], "projection": projection(float(v)),
+             "timestamp_option": options.get(name)} for name, v in base["configs"].items()]
     return {"qemu": base["qemu"], "guest_python": base["guest_python"], "cycles": base.get("cycles", "?"),
             "method": base.get("method", "?"), "cpu_hz": CPU_HZ, "cpi_band": list(CPI_BAND), "configs": rows,
             "skipped": dict(base.get("skipped", {})), "source": f"the committed baseline {Path(path).name}"}
