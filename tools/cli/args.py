@@ -20,11 +20,16 @@ import math
 import os
 import sys
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
 from ...firmware.config import ConfigError, Param, load_schema
 from ...firmware.laws import LAWS
 from ..errors import CliError
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from ..runs.runner import RunResult
 
 #: [s] the longest run any command accepts (a day: the telemetry of a longer one is better split into runs).
 MAX_RUN_S = 24 * 3600.0
@@ -408,19 +413,30 @@ def add_mcap_arg(p: argparse.ArgumentParser) -> None:
                    "signal group; needs the mcap package, in mwomr[host])")
 
 
-def write_mcaps(results: dict[str, Any], out: Path) -> list[Path]:
+def run_telemetry(r: RunResult) -> np.ndarray:
+    """A run's telemetry rows: in memory where kept, else read back from its files (a long run, one a signal
+    stopped: ``RunResult.telemetry`` is None past KEEP_TELEMETRY_MAX_ROWS)."""
+    if r.telemetry is not None:
+        return r.telemetry
+    from ..runs.metrics import read_telemetry
+
+    return read_telemetry((r.metrics.get("telemetry") or {}).get("files", []))
+
+
+def write_mcaps(results: Mapping[str, RunResult], out: Path) -> list[Path]:
     """telemetry.mcap per run of ``results`` (controller -> RunResult), in ``out/<controller>/``."""
     from ..runs.mcap_log import write_mcap
 
     keys = ("scenario", "controller", "hal", "seed", "duration_s", "period_s", "final_state", "fault_reason",
             "plant_model", "estimator", "saturation", "compensation")
-    from ..runs.metrics import read_telemetry
+    return [write_mcap(run_telemetry(r), out / name / "telemetry.mcap",
+                       {k: r.metrics[k] for k in keys if r.metrics.get(k) is not None})
+            for name, r in results.items()]
 
-    written = []
-    for name, r in results.items():
-        tel = r.telemetry
-        if tel is None:  # not kept in memory (a long run, one a signal stopped): the rows on disk
-            tel = read_telemetry((r.metrics.get("telemetry") or {}).get("files", []))
-        written.append(write_mcap(tel, out / name / "telemetry.mcap",
-                                  {k: r.metrics[k] for k in keys if r.metrics.get(k) is not None}))
-    return written
+
+def plot_runs(scenario: str, results: Mapping[str, RunResult], out: Path) -> list[Path]:
+    """The case's figures (runs.plots.plot_case), every run of ``results`` overlaid; the rows of a run too long to
+    keep in memory are read back from its files."""
+    from ..runs.plots import plot_case
+
+    return plot_case(scenario, {k: run_telemetry(r) for k, r in results.items()}, out)

@@ -11,7 +11,7 @@ from ..runs.config import load_host_config
 from .args import add_config_args, add_plant_arg
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "attack", help="the bus attack matrix (SecOC on, and off for contrast) as a table",
         description="An attacker on the bus who sniffs every frame but holds no key (random frames, forged ENABLE "

@@ -24,7 +24,7 @@ def _rates(text: str) -> list[float]:
     return rates
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "bench", help="benchmark the control law, the firmware cycle and the real-time loop",
         description="Measure, on this machine, medians and percentiles after warm-up: (a) one law evaluation "

@@ -14,7 +14,7 @@ from ..errors import CliError
 from .args import check_in_file
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "busload",
         help="worst-case CAN bus load of the motor-driver protocol (from the DBC, with bit stuffing)",
@@ -41,6 +41,8 @@ def _max_rate_hz() -> float:
     from ...firmware.config import FIRMWARE_SCHEMA, load_schema
 
     period = next(p for p in load_schema(FIRMWARE_SCHEMA) if p.name == "loop.period_s")
+    if period.ge is None:  # the schema declares it (firmware/params.toml); a schema without it is a broken build
+        raise RuntimeError("firmware/params.toml: loop.period_s declares no lower bound (ge)")
     return 1.0 / float(period.ge)
 
 

@@ -20,7 +20,7 @@ from ..runs.preflight import HINTS, MAX_PULSE_DUTY, CheckReport, default_hal, ru
 from .args import add_config_args, add_plant_arg, add_seed_arg, check_hal, float_range, int_range
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "check",
         help="pre-flight wiring check, wheels off the ground: pulse each motor, compare encoder signs",

@@ -18,7 +18,7 @@ if TYPE_CHECKING:
     from ...hal import Hal
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from ..commission.design import DRIVE_MARGIN, ERROR_SCALE_M, FEEDBACK_SHARE, SWITCHING_MARGIN
     from ..commission.steps import ORDER
 

@@ -11,7 +11,7 @@ from ..runs.config import load_host_config
 from .args import add_config_args, add_plant_arg, add_seed_arg, check_out_dir, path_type
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "faults", help="run the fault matrix (Case 2, NTSM and CSM) and write a Markdown + JSON table",
         description="Inject each fault (frames lost, delayed, reordered, duplicated, corrupted, replayed or "

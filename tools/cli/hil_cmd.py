@@ -17,11 +17,11 @@ from ..runs.feasibility import add_infeasible_arg, preflight_for_command
 from ..runs.summary import degraded_exit
 from .args import (add_bus_args, add_config_args, add_controller_arg, add_duration_arg, add_localization_arg,
                    add_mcap_arg, add_mode_arg, add_output_args, add_plant_arg, add_seed_arg, check_duration,
-                   check_out_dir, parse_controllers, recording_interruptions, run_guarded,
-                   write_mcaps)
+                   check_out_dir, parse_controllers, plot_runs, recording_interruptions,
+                   run_guarded, write_mcaps)
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "hil", help="host-in-the-loop: firmware and simulated driver nodes over a CAN bus",
         description="Run the firmware against the simulated motor-driver nodes over a real CAN bus: it starts "
@@ -118,7 +118,7 @@ def _preflight_and_run(args: argparse.Namespace, guard: Any, controllers: list[s
                           duration_s=args.duration, out_dir=out / name, config_path=args.config,
                           node=args.node, frame_log=not args.no_frame_log, guard=guard, on_running=warn_classic,
                           stall_probe=not args.no_stall_probe,
-                          progress=lambda k, _n, bar=bar: bar.update(k))
+                          progress=bar.on_cycle)
         except HalError as exc:
             if args.node == "external" and ("not ready" in str(exc) or "sync exchange" in str(exc)):
                 # Nobody answered: say how the two processes meet (the same bus flags on both sides).
@@ -139,9 +139,7 @@ def _preflight_and_run(args: argparse.Namespace, guard: Any, controllers: list[s
         write_mcaps(results, out)
     figures = []
     if not args.no_plots:
-        from ..runs.plots import plot_case
-
-        figures = plot_case(args.scenario, {k: r.telemetry for k, r in results.items()}, out)
+        figures = plot_runs(args.scenario, results, out)
     metrics = {k: r.metrics for k, r in results.items()}
     faults = [fault_text(f"{args.scenario}/{k}", r.metrics, r.telemetry) for k, r in results.items()
               if faulted(r.metrics)]

@@ -19,7 +19,7 @@ from ..runs.identify import (DEFAULT_DUTY, DEFAULT_HOLD_S, DEFAULT_MAX_TRAVEL_M,
 from .args import add_config_args, add_plant_arg, add_seed_arg, check_hal, check_out_file, path_type
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "identify",
         help="excite the wheels open loop and fit eq. 9's J0, b0 and a disturbance bound in volts",

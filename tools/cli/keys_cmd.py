@@ -21,7 +21,7 @@ from pathlib import Path
 from ..errors import CliError
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("keys", help="generate the bus key file, provision a driver node's keys (can.secoc)",
                        description="Keys of the authenticated CAN FD protocol (can.secoc = true): one AES-128 key "
                        "per node and direction. Exit status 0, or 2 with one line.")

@@ -94,7 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _register_unavailable(sub: argparse._SubParsersAction, module: str, exc: ImportError) -> None:
+def _register_unavailable(sub: argparse._SubParsersAction[OneLineParser], module: str, exc: ImportError) -> None:
     """A subcommand whose module cannot be imported here: listed, and one line naming what is missing."""
     command = module.removesuffix("_cmd").replace("_", "-")
     missing = exc.name or str(exc)

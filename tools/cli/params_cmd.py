@@ -9,7 +9,7 @@ from ..runs.config import load_full_config, resolved_config_toml
 from .args import add_config_args
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "params", help="list every parameter with unit, default, bounds and description",
         description="Every parameter of the firmware, the simulator and each HAL backend, declared once in the "

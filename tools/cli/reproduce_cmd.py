@@ -25,7 +25,7 @@ def _default_jobs() -> int:
     return max(1, min(2, os.cpu_count() or 1))
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "reproduce", help="run the paper's two experiments, NTSM against CSM, and write a report",
         description="The main job. Run the paper's two cases (Case 1 lateral, Case 2 circle) with NTSM, CSM and "

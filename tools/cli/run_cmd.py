@@ -17,11 +17,11 @@ from ..runs.feasibility import add_infeasible_arg, preflight_for_command
 from ..runs.summary import degraded_exit
 from .args import (DeprecatedAlias, add_config_args, add_controller_arg, add_duration_arg, add_localization_arg,
                    add_mcap_arg, add_mode_arg, add_output_args, add_plant_arg, add_seed_arg, check_duration, check_hal,
-                   check_out_dir, parse_controllers, recording_interruptions, run_guarded,
-                   write_mcaps)
+                   check_out_dir, parse_controllers, plot_runs, recording_interruptions,
+                   run_guarded, write_mcaps)
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "run", help="run one scenario in closed loop and write telemetry, plots and metrics",
         description="Run one of the paper's scenarios (Case 1 lateral, Case 2 circle) in closed loop with one or "
@@ -91,7 +91,7 @@ def _preflight_and_run(args: argparse.Namespace, guard: Any, controllers: list[s
         try:
             res = run_case(cfg, args.scenario, name, hal=args.hal, seed=args.seed, duration_s=args.duration,
                            out_dir=out / name, realtime=args.mode == "realtime", guard=guard,
-                           progress=lambda k, _n, bar=bar: bar.update(k))
+                           progress=bar.on_cycle)
         finally:
             bar.close()
         results[name] = res
@@ -105,9 +105,7 @@ def _preflight_and_run(args: argparse.Namespace, guard: Any, controllers: list[s
         write_mcaps(results, out)
     figures = []
     if plots:
-        from ..runs.plots import plot_case
-
-        figures = plot_case(args.scenario, {k: r.telemetry for k, r in results.items()}, out)
+        figures = plot_runs(args.scenario, results, out)
     metrics = {k: r.metrics for k, r in results.items()}
     if args.json:
         print(json.dumps(metrics if len(metrics) > 1 else next(iter(metrics.values())), indent=2))

@@ -11,7 +11,7 @@ from ..errors import CliError
 from .args import path_type
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "service", help="install the myRIO's boot service (SysV init script) that runs the target program",
         description="On the myRIO, through the bundle's launcher (mwomr-target/bin/mwomr service install): write "

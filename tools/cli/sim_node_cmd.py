@@ -15,7 +15,7 @@ from .args import (MAX_RUN_S, add_bus_args, add_config_args, add_localization_ar
                    add_rt_priority_arg, add_seed_arg, float_range, int_range)
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "sim-node", help="run the simulated motor-driver nodes (and the plant) on a CAN bus",
         description="The two simulated motor-driver nodes (DRV0: wheels 1-2, DRV1: wheels 3-4) with the plant "

@@ -25,7 +25,7 @@ MAX_TRADEOFF_RUNS = 10_000
 MAX_WORKERS = 1024
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "sweep", help="Monte Carlo robustness sweep of NTSM, CSM and ntsm-smooth (batch simulator)",
         description="Draw plants (seed, inertia, friction, drive gain, disturbance bound, start offset) and run "

@@ -17,7 +17,7 @@ MAX_BUDGET_S = 7 * 24 * 3600.0
 MAX_BUDGET_CYCLES = 10_000_000
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "target", help="the myRIO's runtime: pack a bundle (host), ask the doctor (target)",
         description="ARM NI Linux RT has Python 3.5 and glibc 2.24, so the target runs a CPython of its own that "

@@ -631,15 +631,15 @@ def verdict_explanations(case: CaseMetrics, results: Sequence[tuple[PaperClaim, 
                 f"{_pct(an.get('saturated_fraction', 0.0))} and {_pct(ac.get('saturated_fraction', 0.0))} of "
                 "cycles: the peaks are set by the saturated drive more than by either law.")
     dr_verdict = {claim.key: v for claim, _t, v in (dead_reckoned or ())}
-    drifts = [(m.get("truth") or {}).get("dead_reckoning_drift_m") for m in (n, c)]
+    drift_n, drift_c = ((m.get("truth") or {}).get("dead_reckoning_drift_m") for m in (n, c))
     drift_failed = [(claim, v) for claim, v in failed if dr_verdict.get(claim.key) == "holds"
                     and ("-ss-" in claim.key or claim.key.endswith("-precision"))]
-    if drift_failed and all(d is not None for d in drifts):
+    if drift_failed and drift_n is not None and drift_c is not None:
         figs = ", ".join(f"{claim.figure} (**{v}**)" for claim, v in drift_failed)
         out.append(
             f"{figs}: on the dead-reckoned pose, the one the firmware controls, the claim holds; on the true pose "
-            f"it does not, because by the end of the run the dead reckoning has drifted {1e3 * drifts[0]:.3g} mm "
-            f"(NTSM's run) and {1e3 * drifts[1]:.3g} mm (CSM's) from the true position. That drift, from slip and "
+            f"it does not, because by the end of the run the dead reckoning has drifted {1e3 * drift_n:.3g} mm "
+            f"(NTSM's run) and {1e3 * drift_c:.3g} mm (CSM's) from the true position. That drift, from slip and "
             "the rollers' contact, is the same for both laws and much larger than the tracking error either "
             "controls, so the true errors compare the dead reckoning more than the laws.")
     for claim, v in failed:
@@ -683,25 +683,25 @@ def design_explanation(title: str, runs: Mapping[str, Mapping[str, Any]], ration
     base = err(runs[names[0]])
     if base is None:
         return None
-    better = [(k, err(runs[k])) for k in names[1:]]
-    better = [(k, v) for k, v in better if v is not None and v < (1.0 - MIN_RELATIVE_DIFFERENCE) * base]
+    scored = [(k, err(runs[k])) for k in names[1:]]
+    better = [(k, v) for k, v in scored if v is not None and v < (1.0 - MIN_RELATIVE_DIFFERENCE) * base]
     if not better:
         return None
     k, v = min(better, key=lambda kv: kv[1])
     text = (f"Here `{k}` beats the default `{names[0]}` ({1e3 * v:.3g} mm against {1e3 * base:.3g} mm, true "
             f"steady-state position RMS). The default stays: {rationale}. This is one run (seed 0)")
-    dr = [runs[x].get("steady_state_position_rms_m") for x in (names[0], k)]
-    if seed_span_m is not None and all(d is not None for d in dr):
-        diff = abs(float(dr[0]) - float(dr[1]))
+    dr_base, dr_k = (runs[x].get("steady_state_position_rms_m") for x in (names[0], k))
+    if seed_span_m is not None and dr_base is not None and dr_k is not None:
+        diff = abs(float(dr_base) - float(dr_k))
         text += (f"; across the seed study the default's dead-reckoned error on the same case spans "
                  f"{1e3 * seed_span_m[0]:.3g}-{1e3 * seed_span_m[1]:.3g} mm, and the two variants' dead-reckoned "
                  f"errors differ by {1e3 * diff:.2g} mm, "
                  + ("within that spread" if diff <= seed_span_m[1] - seed_span_m[0] else "beyond that spread"))
-    sat = [runs[x].get("saturated_fraction") for x in (names[0], k)]
-    if all(s is not None for s in sat):
-        text += (f"; both ran at the drive's limit on most cycles ({_pct(sat[0])} and {_pct(sat[1])}), where the "
+    sat_base, sat_k = (runs[x].get("saturated_fraction") for x in (names[0], k))
+    if sat_base is not None and sat_k is not None:
+        text += (f"; both ran at the drive's limit on most cycles ({_pct(sat_base)} and {_pct(sat_k)}), where the "
                  "law's analysis, which assumes an unsaturated drive, does not say which is better"
-                 if min(sat) >= SATURATED_MOOT else "")
+                 if min(sat_base, sat_k) >= SATURATED_MOOT else "")
     return text + "."
 
 

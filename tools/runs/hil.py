@@ -52,7 +52,7 @@ class NodeProcess:
     Use :meth:`start`, then :meth:`wait_ready`; :meth:`stop` always ends it.
     """
 
-    def __init__(self, proc: subprocess.Popen, log_path: Path, spec: BusSpec, log_file: Any) -> None:
+    def __init__(self, proc: subprocess.Popen[bytes], log_path: Path, spec: BusSpec, log_file: Any) -> None:
         self.proc = proc
         self.log_path = log_path
         self.spec = spec
@@ -141,7 +141,7 @@ class NodeProcess:
             self._log_file.close()
 
     def exit_stats(self) -> dict[str, Any] | None:
-        for ev in reversed(self.events()):
+        for ev in self.events()[::-1]:  # the last exit event
             if ev.get("event") == "exit":
                 return ev
         return None

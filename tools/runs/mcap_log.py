@@ -129,7 +129,7 @@ def write_mcap(tel: np.ndarray, path: Path, metadata: Mapping[str, Any] | None =
         if metadata:
             w.add_metadata(_METADATA_NAME, {str(k): v if isinstance(v, str) else json.dumps(v, default=str)
                                             for k, v in metadata.items()})
-        w.finish()
+        w.finish()  # type: ignore[no-untyped-call]  # mcap 1.x leaves Writer.finish unannotated
     return path
 
 

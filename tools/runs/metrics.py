@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterable, Iterator, Mapping
 
 import numpy as np
 
@@ -74,7 +74,7 @@ def _csv_columns(path: Path, header: str) -> tuple[int, ...]:
     return tuple(COL[c] for c in names)
 
 
-def iter_csv(path: str | Path, chunk_rows: int | None = 65536):
+def iter_csv(path: str | Path, chunk_rows: int | None = 65536) -> Iterator[np.ndarray]:
     """A telemetry CSV in chunks of at most ``chunk_rows`` rows (None: one chunk), each ``(rows, N_COLS)`` with
     NaN in the truth columns a run without ground truth left out."""
     path = Path(path)
@@ -102,7 +102,7 @@ def iter_csv(path: str | Path, chunk_rows: int | None = 65536):
                 return
 
 
-def iter_telemetry(paths, chunk_rows: int = 65536):
+def iter_telemetry(paths: Iterable[str | Path], chunk_rows: int = 65536) -> Iterator[np.ndarray]:
     """The rows of telemetry files (CSV or binary segments, oldest first) in ``(rows, N_COLS)`` chunks."""
     for p in paths:
         p = Path(p)
@@ -115,7 +115,7 @@ def iter_telemetry(paths, chunk_rows: int = 65536):
             yield from iter_csv(p, chunk_rows)
 
 
-def read_telemetry(paths) -> np.ndarray:
+def read_telemetry(paths: Iterable[str | Path]) -> np.ndarray:
     """Every row of telemetry files (CSV or binary segments, oldest first), as one array."""
     chunks = list(iter_telemetry(paths))
     return np.concatenate(chunks) if chunks else np.empty((0, N_COLS))
@@ -209,7 +209,7 @@ def _saturated_fraction(tel: np.ndarray) -> float | None:
     if tel.shape[0] == 0:
         return None
     flags = np.nan_to_num(tel[:, COL["flags"]], nan=0.0).astype(np.int64)
-    return float(np.count_nonzero(flags & F_SATURATED)) / tel.shape[0]
+    return float(np.count_nonzero(flags & F_SATURATED)) / int(tel.shape[0])
 
 
 def _truth_block(tel: np.ndarray) -> dict[str, Any] | None:
@@ -350,7 +350,8 @@ def _window_note(t_s: np.ndarray, k_fault: int | None, rows: int) -> dict[str, A
 WHOLE_FILE_ROWS = 300_000
 
 
-def metrics_from_files(paths, meta: Mapping[str, Any], chunk_rows: int = 65536) -> dict[str, Any]:
+def metrics_from_files(paths: Iterable[str | Path], meta: Mapping[str, Any],
+                       chunk_rows: int = 65536) -> dict[str, Any]:
     """:func:`compute_metrics`' figures from telemetry files (oldest first), in bounded memory.
 
     Up to :data:`WHOLE_FILE_ROWS` rows the files are read whole (identical figures); beyond, two passes over
@@ -390,7 +391,8 @@ class _Stream:
         self.t0, self.t1, self.k_fault = t0, t1, k_fault
         self.t_mid = None if t0 is None or t1 is None else t0 + 0.5 * (t1 - t0)
         self.row = 0
-        self.first_t = self.last_t = None
+        self.first_t: float | None = None  # [s] the first and last row's time
+        self.last_t: float | None = None
         self.err = {"dr": _ErrAcc(), "truth": _ErrAcc()}
         self.tv = np.zeros(4)
         self.prev_duty: np.ndarray | None = None
@@ -398,7 +400,7 @@ class _Stream:
         self.nonfinite = 0
         self.window_rows = 0
         self.truth_seen = False
-        self.drift = None
+        self.drift: float | None = None  # [m] the last finite dead-reckoning drift
         self.w_sq = 0.0
         self.w_n = 0
 
@@ -449,7 +451,7 @@ class _Stream:
                                 "note": ("peak and steady-state errors over the rows before the first FAULT only"
                                          if self.k_fault is not None else "peak and steady-state errors over every "
                                          "row") + "; streamed from the telemetry files"}
-        span = (self.last_t - self.first_t) if self.first_t is not None else 0.0
+        span = (self.last_t - self.first_t) if self.first_t is not None and self.last_t is not None else 0.0
         out["control_tv_per_s"] = float(np.mean(self.tv)) / span if rows >= 2 and span > 0 else None
         out["saturated_fraction"] = self.sat / rows if rows else None
         out["nonfinite_error_rows"] = self.nonfinite
@@ -467,7 +469,8 @@ class _ErrAcc:
     """Peak and last-half sums of one error triple, chunk by chunk."""
 
     def __init__(self) -> None:
-        self.peak = {a: (None, None, -1.0) for a in _AXES}  # value, time, |value|
+        self.peak: dict[str, tuple[float | None, float | None, float]] = {
+            a: (None, None, -1.0) for a in _AXES}  # value, time, |value|
         self.sq = {a: 0.0 for a in _AXES}
         self.sm = {a: 0.0 for a in _AXES}
         self.n = {a: 0 for a in _AXES}

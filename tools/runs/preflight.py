@@ -218,7 +218,7 @@ def run_check(
             m = None if j is None else j + 1
             report.wheels.append(WheelResult(n, i.name, channels, deltas, verdict, m,
                                              HINTS[verdict].format(n=n, m=m)))
-        moved = {w.wheel: w.moved_wheel for w in report.wheels if w.verdict == "swapped"}
+        moved = {w.wheel: w.moved_wheel for w in report.wheels if w.verdict == "swapped" and w.moved_wheel is not None}
         report.swapped_pairs = sorted([a, b] for a, b in moved.items() if a < b and moved.get(b) == a)
     finally:
         hal.close()  # zero duty, deactivate, release: whatever happened above

@@ -13,6 +13,7 @@ as what is *running*, so set it before the work, not after); ``close()`` at the 
 
 from __future__ import annotations
 
+import importlib
 import sys
 import time
 from typing import Any, TextIO
@@ -41,7 +42,8 @@ class Progress:
         self._closed = False
         if self.enabled and self.tty:
             try:
-                from tqdm import tqdm
+                # tqdm is optional and ships no type stubs: imported by name, its bar is dynamic (self._bar: Any).
+                tqdm: Any = importlib.import_module("tqdm").tqdm
             except ImportError:
                 tqdm = None
             if tqdm is not None:
@@ -80,6 +82,10 @@ class Progress:
         if now - self._last_log >= self.log_interval_s and self.done < self._total:
             self._last_log = now
             self._line(now)
+
+    def on_cycle(self, k: int, _n_cycles: int) -> None:
+        """A run's progress callback (``run_case(progress=...)``): ``k`` cycles done of ``_n_cycles``."""
+        self.update(k)
 
     def advance(self, n: float = 1, note: str | None = None) -> None:
         self.update(self.done + n, note)

@@ -12,7 +12,7 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -637,14 +637,11 @@ def _drift_lines(fw: FaithfulWorld) -> list[str]:
     """Why the world's true errors are what they are, in numbers from its runs: the firmware tracks its own
     dead-reckoned pose closely while the dead reckoning drifts from the true pose."""
     runs = [m for case in fw.cases.values() for m in case.values()]
-    dr = [m.get("steady_state_position_rms_m") for m in runs]
-    drift = [(m.get("truth") or {}).get("dead_reckoning_drift_m") for m in runs]
-    dr = [x for x in dr if x is not None]
-    drift = [x for x in drift if x is not None]
+    dr = _present(m.get("steady_state_position_rms_m") for m in runs)
+    drift = _present((m.get("truth") or {}).get("dead_reckoning_drift_m") for m in runs)
     if not dr or not drift:
         return []
-    slip = [((m.get("plant") or {}).get("slip_mps") or {}).get("mean_abs") for m in runs]
-    slip = [x for x in slip if x is not None]
+    slip = _present(((m.get("plant") or {}).get("slip_mps") or {}).get("mean_abs") for m in runs)
     text = (f"In the world the firmware follows its own dead-reckoned pose to within {num_text(1e3 * max(dr))} mm "
             f"(the largest dead-reckoned steady-state position RMS of the {len(runs)} runs), while its dead "
             f"reckoning has drifted {num_text(1e3 * min(drift))}-{num_text(1e3 * max(drift))} mm from the true "
@@ -657,6 +654,11 @@ def _drift_lines(fw: FaithfulWorld) -> list[str]:
     if slip:
         text += f" Mean |slip| at the rollers: {num_text(1e3 * min(slip))}-{num_text(1e3 * max(slip))} mm/s."
     return [text, ""]
+
+
+def _present(values: Iterable[float | None]) -> list[float]:
+    """The figures that are there (a run without ground truth or plant statistics leaves None)."""
+    return [v for v in values if v is not None]
 
 
 def _params_lines(fw: FaithfulWorld) -> list[str]:

@@ -25,7 +25,7 @@ import numpy as np
 from ...firmware.config import Config
 from ...firmware.laws import Law
 from ...firmware.references import make_reference
-from ...firmware.rt.app import (Interrupted, StopOnSignals, TelemetrySink, assemble, interrupted_record,
+from ...firmware.rt.app import (Interrupted, StopOnSignals, TelemetrySink, assemble, close_hal, interrupted_record,
                                 raise_if_signalled, summarize, telemetry_sink)
 from ...firmware.rt.telemetry import N_COLS
 from ...hal import make_hal
@@ -210,7 +210,7 @@ def run_case(
                                  controller.name, seed, duration, hal)
             store = telemetry_sink(cfg, store_dir, rt is not None, bool(getattr(backend, "has_truth", False)))
     except BaseException as exc:
-        backend.close()
+        close_hal(backend)
         if isinstance(exc, Interrupted):
             write_interrupted(out_dir, exc)
         raise

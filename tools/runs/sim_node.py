@@ -168,7 +168,7 @@ def serve_nodes(
 
 def read_events(path: Path) -> list[dict[str, Any]]:
     """The JSON events a node process wrote (lines that are not JSON are skipped)."""
-    out = []
+    out: list[dict[str, Any]] = []
     try:
         text = path.read_text()
     except FileNotFoundError:

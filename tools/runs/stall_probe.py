@@ -59,7 +59,7 @@ class StallProbe:
     cpu: Optional[int]
     spike_us: int
     hist_max_us: int
-    proc: Optional[subprocess.Popen] = None
+    proc: Optional[subprocess.Popen[bytes]] = None
     why_not: Optional[str] = None  # set when the probe could not run
     argv: list[str] = field(default_factory=list)
     t_start_mono_s: float = 0.0
