@@ -17,10 +17,14 @@ declare (:data:`mwomr.tools.runs.claims.WINDOWS`); the verdicts are :func:`mwomr
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
 from ...firmware.config import Config
+
+if TYPE_CHECKING:
+    from .report import FaithfulWorld
 
 CASES = ("lateral", "circle")
 CONTROLLERS = ("ntsm", "csm", "ntsm-smooth")
@@ -294,7 +298,7 @@ def reproduce(
     out: Path,
     seeds: int = DEFAULT_SEEDS,
     quick: bool = False,
-    progress: Callable[[int, int, str], None] | None = None,
+    progress: Callable[[float, int, str | None], None] | None = None,
     worlds: Sequence[str] = WORLDS,
     commissioned: Config | str | None = None,
     workers: int = 1,
@@ -330,164 +334,240 @@ def reproduce(
     Path
         The report file.
     """
-    from .claims import approach_metrics
-    from .plots import plot_case, plot_estimators, plot_judged_ratios, plot_reality_gap
-    from .config import wire_beacons
-    from .report import FaithfulWorld, JudgedColumn, setup_notes, world_notes, write_report
-    from .runner import run_case
-
     bad = [w for w in worlds if w not in WORLDS]
     if bad or not worlds:
         raise ValueError(f"worlds {list(worlds)}: each one of {', '.join(WORLDS)}")
     if seeds < 2:
         raise ValueError(f"seeds = {seeds}: the paired judgement needs at least 2")
     out.mkdir(parents=True, exist_ok=True)
-    duration = 2.0 if quick else None
-    n_seeds = judged_seeds(seeds, quick)
-    studies = not quick
     mode = None if commissioned is None else ("api" if isinstance(commissioned, str) else "file")
-    n_runs = plan_runs(worlds, seeds, quick, mode)
-    done = 0.0
+    job = _Job(out=out, quick=quick, duration=2.0 if quick else None, n_seeds=judged_seeds(seeds, quick),
+               workers=workers, n_runs=plan_runs(worlds, seeds, quick, mode), progress=progress)
+    found = _Findings()
+    base = paper_gains(cfg)
+    if "ideal" in worlds:
+        _ideal_world(job, base, found)
+    if "mujoco" in worlds:
+        _faithful_world(job, cfg, base, commissioned, found)
+    return _write_outputs(job, base, found)
 
-    def starting(note: str) -> None:
-        if progress is not None:
-            progress(int(done), n_runs, note)
 
-    def within(k: int, n: int) -> None:
-        if progress is not None and n > 0:
-            progress(done + k / n, n_runs, None)  # type: ignore[arg-type]
+@dataclass
+class _Job:
+    """What every step of :func:`reproduce` shares: where the runs go, how long and on how many seeds they run,
+    and the count of runs done that ``progress(runs_done, runs_total, note)`` is given."""
 
-    def finished(note: str | None = None) -> None:
-        nonlocal done
+    out: Path
+    quick: bool
+    duration: float | None  # [s] every run's length; None: the scenario's own
+    n_seeds: int  # seeds the claims are judged on
+    workers: int  # processes for the judgement's runs
+    n_runs: int  # plan_runs' total
+    progress: Callable[[float, int, str | None], None] | None
+    done: float = 0.0  # runs finished so far
+
+    def starting(self, note: str) -> None:
+        if self.progress is not None:
+            self.progress(int(self.done), self.n_runs, note)
+
+    def within(self, k: int, n: int) -> None:
+        if self.progress is not None and n > 0:
+            self.progress(self.done + k / n, self.n_runs, None)
+
+    def finished(self, note: str | None = None) -> None:
         if note is not None:
-            starting(note)
+            self.starting(note)
             return
-        done += 1
-        if progress is not None:
-            progress(done, n_runs, None)  # type: ignore[arg-type]
+        self.done += 1
+        if self.progress is not None:
+            self.progress(self.done, self.n_runs, None)
 
-    def runner(base: Config, label: str) -> Callable[..., Any]:
+    def runner(self, base: Config, label: str) -> Callable[..., Any]:
+        """``one(scenario, controller, c=base, seed=0, sub=None, what=None, **meta)``: one counted run, its
+        telemetry under ``out/runs/<sub>`` where ``sub`` is given."""
+        from .claims import approach_metrics
+        from .runner import run_case
+
         def one(scenario: str, controller: str, c: Config = base, seed: int = 0, sub: str | None = None,
                 what: str | None = None, **meta: Any) -> Any:
-            starting(f"{label} {scenario}/{controller} seed {seed}" + (f", {what}" if what else ""))
-            res = run_case(c, scenario, controller, seed=seed, duration_s=duration,
-                           out_dir=(out / "runs" / sub) if sub else None, extra_meta=meta or None, progress=within)
+            self.starting(f"{label} {scenario}/{controller} seed {seed}" + (f", {what}" if what else ""))
+            res = run_case(c, scenario, controller, seed=seed, duration_s=self.duration,
+                           out_dir=(self.out / "runs" / sub) if sub else None, extra_meta=meta or None,
+                           progress=self.within)
             # How the run closed its initial offset, for the report's sentences of why (claims.approach_metrics).
             res.metrics["approach"] = approach_metrics(getattr(res, "telemetry", None))
-            finished()
+            self.finished()
             return res
         return one
 
-    def main_runs(one: Callable[..., Any], prefix: str, laws: Sequence[str] = CONTROLLERS) -> dict[str, dict[str, Any]]:
+    def main_runs(self, one: Callable[..., Any], prefix: str,
+                  laws: Sequence[str] = CONTROLLERS) -> dict[str, dict[str, Any]]:
+        """Every case with every law of ``laws`` on seed 0: ``{case: {law: RunResult}}``."""
         return {s: {c: one(s, c, sub=f"{prefix}{s}_{c}") for c in laws} for s in CASES}
 
-    def judge(c: Config, runs: Mapping[str, Mapping[str, Any]], label: str) -> Any:
-        return judge_column(c, n_seeds, duration, runs, workers=workers, label=label, progress=finished)
+    def judge(self, c: Config, runs: Mapping[str, Mapping[str, Any]], label: str) -> Any:
+        return judge_column(c, self.n_seeds, self.duration, runs, workers=self.workers, label=label,
+                            progress=self.finished)
 
-    cases: dict[str, dict[str, dict[str, Any]]] = {}
-    figures: dict[str, list[Path]] = {}
-    design: list[Any] = []
-    estimator_study = None
-    judged: dict[str, list[Any]] = {}
-    base = paper_gains(cfg)
-    if "ideal" in worlds:
-        icfg = base.replace({"plant": {"model": "ideal"}})
-        one = runner(icfg, "ideal")
-        runs = main_runs(one, "")
-        for scenario in CASES:
-            cases[scenario] = {c: r.metrics for c, r in runs[scenario].items()}
-            starting(f"ideal {scenario}: figures")
-            figures[scenario] = plot_case(scenario, {c: r.telemetry for c, r in runs[scenario].items()}, out)
-        judged["ideal"] = [JudgedColumn("the paper's gains", judge(icfg, runs, "ideal"), n_seeds)]
-        if studies:
-            est_runs, design, _ = _studies(one, icfg, "")
-            estimator_study = {k: r.metrics for k, r in est_runs.items()}
-            figures["estimators"] = [plot_estimators({k: r.telemetry for k, r in est_runs.items()},
-                                                     out / "estimators.png", window_s=(5.0, 5.2))]
 
+@dataclass
+class _Findings:
+    """What the worlds' steps found, for the report and metrics.json."""
+
+    cases: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)  # the ideal plant's metrics
+    figures: dict[str, list[Path]] = field(default_factory=dict)
+    design: list[Any] = field(default_factory=list)  # the ideal plant's DesignStudy list
+    estimator_study: dict[str, Any] | None = None
+    judged: dict[str, list[Any]] = field(default_factory=dict)  # world -> JudgedColumn list
     faithful: FaithfulWorld | None = None
-    world_doc: dict[str, Any] | None = None
-    if "mujoco" in worlds:
-        from .world_runs import faithful_config, identify_on_world
+    world_doc: dict[str, Any] | None = None  # the faithful world's part of metrics.json
 
-        wbase = base.replace({"plant": {"model": "mujoco"}})
-        commissioned_cfg: Config | None = None
-        if isinstance(commissioned, str):
-            # Commissioned first, so that both columns run on the calibrated odometry: a verdict between the
-            # columns then compares gains, not dead reckoning's drift (the paper's column keeps the paper's gains).
-            starting("faithful world: commissioning (mwomr commission)")
-            commissioned_cfg = commissioned_config(wbase, out / "faithful")
-            wbase = wbase.replace({"odometry": commissioned_cfg.as_dict()["odometry"]})
-            finished()
-        starting("faithful world: identifying J0, b0, d_bar")
-        ident = identify_on_world(wbase)
-        finished()
-        (out / "faithful").mkdir(parents=True, exist_ok=True)
-        (out / "faithful" / "identified.toml").write_text(ident.toml_fragment())
-        wcfg = faithful_config(wbase, ident)
-        wone = runner(wcfg, "faithful")
-        wruns = main_runs(wone, "faithful_")
-        wcases = {s: {c: r.metrics for c, r in per.items()} for s, per in wruns.items()}
-        # The localisation section: every case and law again in the other localisation mode (the law on the EKF's
-        # pose with the world's beacons, or, with --localization ekf, on dead reckoning).
-        if str(wcfg.localization.mode) == "ekf":
-            dcfg = wcfg.replace({"localization": {"mode": "dead_reckoning"}})
-            loc_rows = localization_rows(main_runs(runner(dcfg, "faithful, dead reckoning"), "faithful_dr_"), wruns)
-        else:
-            ecfg = wire_beacons(wcfg.replace({"localization": {"mode": "ekf"}}))
-            loc_rows = localization_rows(wruns, main_runs(runner(ecfg, "faithful, ekf"), "faithful_ekf_"))
-        wfigs: dict[str, list[Path]] = {}
-        for scenario in CASES:
-            starting(f"faithful {scenario}: figures")
-            wfigs[scenario] = plot_case(scenario, {c: r.telemetry for c, r in wruns[scenario].items()},
-                                        out / "faithful")
-        columns = [JudgedColumn("the paper's gains", judge(wcfg, wruns, "faithful, paper's gains"), n_seeds)]
-        ccases = None
-        if commissioned is not None:
-            ccfg = commissioned_cfg if commissioned_cfg is not None else commissioned  # type: ignore[assignment]
-            ccfg = faithful_config(ccfg.replace({"plant": {"model": "mujoco"}}))
-            cone = runner(ccfg, "commissioned")
-            cruns = main_runs(cone, "commissioned_", JUDGE_LAWS)
-            ccases = {s: {c: r.metrics for c, r in per.items()} for s, per in cruns.items()}
-            columns.append(JudgedColumn("commissioned gains", judge(ccfg, cruns, "faithful, commissioned"), n_seeds))
-        judged["mujoco"] = columns
-        wdesign: list[Any] = []
-        west = None
-        if studies:
-            est_runs, wdesign, _ = _studies(wone, wcfg, "faithful_")
-            west = {k: r.metrics for k, r in est_runs.items()}
-            wfigs["estimators"] = [plot_estimators({k: r.telemetry for k, r in est_runs.items()},
-                                                   out / "faithful" / "estimators.png", window_s=(5.0, 5.2))]
-        paper_hw = paper_hardware_run(runner, duration, out / "faithful")
-        from .claims import reality_gap_rows
 
-        wfigs = {"reality_gap": [plot_reality_gap(reality_gap_rows(wcases, cases or None),
-                                                  out / "faithful" / "reality_gap.png")], **wfigs}
-        wfigs["judged"] = [plot_judged_ratios(columns, out / "faithful" / "judged_ratios.png")]
-        # The paper's values are the schema's defaults (firmware/params.toml), whatever --config overrides.
-        paper = {p.key: float(p.default) for p in cfg.params
-                 if p.section == "robot" and p.key in ("J0_Vs2_per_rad", "b0_Vs_per_rad", "d_bar_V")}
-        faithful = FaithfulWorld(cases=wcases, identified=ident.to_dict(), paper_params=paper,
-                                 notes=world_notes(wcfg, quick), figures=wfigs, studies=wdesign,
-                                 estimator_study=west, judged=columns, commissioned_cases=ccases,
-                                 paper_hardware=paper_hw, localization=loc_rows)
-        world_doc = {"identified": ident.to_dict(), "cases": wcases, "commissioned_cases": ccases,
-                     "paper_hardware": None if paper_hw is None else
-                     {k: v for k, v in paper_hw.items() if k != "plots"},
-                     "localization": loc_rows,
-                     "estimator_study": west, "reality_gap": reality_gap_rows(wcases, cases or None)}
-    if "ideal" in judged:
-        figures["judged"] = [plot_judged_ratios(judged["ideal"], out / "judged_ratios.png")]
+def _ideal_world(job: _Job, base: Config, found: _Findings) -> None:
+    """The ideal plant: the main runs and their figures, the judgement, the design studies."""
+    from .plots import plot_case, plot_estimators
+    from .report import JudgedColumn
 
-    notes = setup_notes(base.replace({"plant": {"model": "ideal"}}), quick) if cases else []
-    path = write_report(cases, figures, out, estimator_study=estimator_study, notes=notes, studies=design,
-                        faithful=faithful, judged=judged.get("ideal"))
+    icfg = base.replace({"plant": {"model": "ideal"}})
+    one = job.runner(icfg, "ideal")
+    runs = job.main_runs(one, "")
+    for scenario in CASES:
+        found.cases[scenario] = {c: r.metrics for c, r in runs[scenario].items()}
+        job.starting(f"ideal {scenario}: figures")
+        found.figures[scenario] = plot_case(scenario, {c: r.telemetry for c, r in runs[scenario].items()}, job.out)
+    found.judged["ideal"] = [JudgedColumn("the paper's gains", job.judge(icfg, runs, "ideal"), job.n_seeds)]
+    if not job.quick:
+        est_runs, found.design, _ = _studies(one, icfg, "")
+        found.estimator_study = {k: r.metrics for k, r in est_runs.items()}
+        found.figures["estimators"] = [plot_estimators({k: r.telemetry for k, r in est_runs.items()},
+                                                       job.out / "estimators.png", window_s=(5.0, 5.2))]
+
+
+def _identified_world(job: _Job, base: Config, commissioned: Config | str | None
+                      ) -> tuple[Config, Any, Config | None]:
+    """The faithful world's configuration with J0, b0 and d_bar identified on it (written to
+    faithful/identified.toml), after commissioning it first where ``commissioned`` is "api": ``(wcfg, ident,
+    commissioned_cfg)``."""
+    from .world_runs import faithful_config, identify_on_world
+
+    wbase = base.replace({"plant": {"model": "mujoco"}})
+    commissioned_cfg: Config | None = None
+    if isinstance(commissioned, str):
+        # Commissioned first, so that both columns run on the calibrated odometry: a verdict between the
+        # columns then compares gains, not dead reckoning's drift (the paper's column keeps the paper's gains).
+        job.starting("faithful world: commissioning (mwomr commission)")
+        commissioned_cfg = commissioned_config(wbase, job.out / "faithful")
+        wbase = wbase.replace({"odometry": commissioned_cfg.as_dict()["odometry"]})
+        job.finished()
+    job.starting("faithful world: identifying J0, b0, d_bar")
+    ident = identify_on_world(wbase)
+    job.finished()
+    (job.out / "faithful").mkdir(parents=True, exist_ok=True)
+    (job.out / "faithful" / "identified.toml").write_text(ident.toml_fragment())
+    return faithful_config(wbase, ident), ident, commissioned_cfg
+
+
+def _localization_section(job: _Job, wcfg: Config, wruns: Mapping[str, Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Every case and law again in the other localisation mode (the law on the EKF's pose with the world's
+    beacons, or, with --localization ekf, on dead reckoning): the report's localisation rows."""
+    from .config import wire_beacons
+
+    if str(wcfg.localization.mode) == "ekf":
+        dcfg = wcfg.replace({"localization": {"mode": "dead_reckoning"}})
+        return localization_rows(job.main_runs(job.runner(dcfg, "faithful, dead reckoning"), "faithful_dr_"), wruns)
+    ecfg = wire_beacons(wcfg.replace({"localization": {"mode": "ekf"}}))
+    return localization_rows(wruns, job.main_runs(job.runner(ecfg, "faithful, ekf"), "faithful_ekf_"))
+
+
+def _commissioned_column(job: _Job, commissioned: Config | str | None, commissioned_cfg: Config | None
+                         ) -> tuple[Any, dict[str, dict[str, dict[str, Any]]]] | None:
+    """The faithful world's second column, the commissioned gains (``commissioned_cfg`` where they were
+    commissioned here, else the ``commissioned`` configuration): ``(its JudgedColumn, its seed-0 metrics)``, or
+    None without one."""
+    from .report import JudgedColumn
+    from .world_runs import faithful_config
+
+    if commissioned_cfg is not None:
+        given = commissioned_cfg
+    elif isinstance(commissioned, Config):
+        given = commissioned
+    else:
+        return None
+    ccfg = faithful_config(given.replace({"plant": {"model": "mujoco"}}))
+    cruns = job.main_runs(job.runner(ccfg, "commissioned"), "commissioned_", JUDGE_LAWS)
+    ccases = {s: {c: r.metrics for c, r in per.items()} for s, per in cruns.items()}
+    return JudgedColumn("commissioned gains", job.judge(ccfg, cruns, "faithful, commissioned"), job.n_seeds), ccases
+
+
+def _faithful_world(job: _Job, cfg: Config, base: Config, commissioned: Config | str | None,
+                    found: _Findings) -> None:
+    """The faithful world (MuJoCo): identification, the main runs, the localisation section, the judged
+    columns, the design studies, the paper's hardware preset and the reality gap; into ``found.faithful`` and
+    ``found.world_doc``."""
+    from .claims import reality_gap_rows
+    from .plots import plot_case, plot_estimators, plot_judged_ratios, plot_reality_gap
+    from .report import FaithfulWorld, JudgedColumn, world_notes
+
+    wcfg, ident, commissioned_cfg = _identified_world(job, base, commissioned)
+    wone = job.runner(wcfg, "faithful")
+    wruns = job.main_runs(wone, "faithful_")
+    wcases = {s: {c: r.metrics for c, r in per.items()} for s, per in wruns.items()}
+    loc_rows = _localization_section(job, wcfg, wruns)
+    wfigs: dict[str, list[Path]] = {}
+    for scenario in CASES:
+        job.starting(f"faithful {scenario}: figures")
+        wfigs[scenario] = plot_case(scenario, {c: r.telemetry for c, r in wruns[scenario].items()},
+                                    job.out / "faithful")
+    columns = [JudgedColumn("the paper's gains", job.judge(wcfg, wruns, "faithful, paper's gains"), job.n_seeds)]
+    second = _commissioned_column(job, commissioned, commissioned_cfg)
+    ccases = None
+    if second is not None:
+        columns.append(second[0])
+        ccases = second[1]
+    found.judged["mujoco"] = columns
+    wdesign: list[Any] = []
+    west = None
+    if not job.quick:
+        est_runs, wdesign, _ = _studies(wone, wcfg, "faithful_")
+        west = {k: r.metrics for k, r in est_runs.items()}
+        wfigs["estimators"] = [plot_estimators({k: r.telemetry for k, r in est_runs.items()},
+                                               job.out / "faithful" / "estimators.png", window_s=(5.0, 5.2))]
+    paper_hw = paper_hardware_run(job.runner, job.duration, job.out / "faithful")
+    cases = found.cases or None
+    wfigs = {"reality_gap": [plot_reality_gap(reality_gap_rows(wcases, cases),
+                                              job.out / "faithful" / "reality_gap.png")], **wfigs}
+    wfigs["judged"] = [plot_judged_ratios(columns, job.out / "faithful" / "judged_ratios.png")]
+    # The paper's values are the schema's defaults (firmware/params.toml), whatever --config overrides.
+    paper = {p.key: float(p.default) for p in cfg.params
+             if p.section == "robot" and p.key in ("J0_Vs2_per_rad", "b0_Vs_per_rad", "d_bar_V")}
+    found.faithful = FaithfulWorld(cases=wcases, identified=ident.to_dict(), paper_params=paper,
+                                   notes=world_notes(wcfg, job.quick), figures=wfigs, studies=wdesign,
+                                   estimator_study=west, judged=columns, commissioned_cases=ccases,
+                                   paper_hardware=paper_hw, localization=loc_rows)
+    found.world_doc = {"identified": ident.to_dict(), "cases": wcases, "commissioned_cases": ccases,
+                       "paper_hardware": None if paper_hw is None else
+                       {k: v for k, v in paper_hw.items() if k != "plots"},
+                       "localization": loc_rows,
+                       "estimator_study": west, "reality_gap": reality_gap_rows(wcases, cases)}
+
+
+def _write_outputs(job: _Job, base: Config, found: _Findings) -> Path:
+    """report.md (with the ideal plant's judged-ratios figure) and metrics.json; returns the report's path."""
+    from .plots import plot_judged_ratios
+    from .report import setup_notes, write_report
+
+    out = job.out
+    if "ideal" in found.judged:
+        found.figures["judged"] = [plot_judged_ratios(found.judged["ideal"], out / "judged_ratios.png")]
+    notes = setup_notes(base.replace({"plant": {"model": "ideal"}}), job.quick) if found.cases else []
+    path = write_report(found.cases, found.figures, out, estimator_study=found.estimator_study, notes=notes,
+                        studies=found.design, faithful=found.faithful, judged=found.judged.get("ideal"))
     doc: dict[str, Any] = {}
-    if world_doc is not None:
+    if found.world_doc is not None:
         # The faithful world first: its true-pose errors are the result (the ideal plant is the law's own model).
-        doc["reality_gap"] = world_doc.pop("reality_gap")
-        doc["faithful_world"] = world_doc
-    doc["judged"] = {w: [col.as_dict() for col in cols] for w, cols in judged.items()}
-    doc.update({"cases": cases, "estimator_study": estimator_study})
+        doc["reality_gap"] = found.world_doc.pop("reality_gap")
+        doc["faithful_world"] = found.world_doc
+    doc["judged"] = {w: [col.as_dict() for col in cols] for w, cols in found.judged.items()}
+    doc.update({"cases": found.cases, "estimator_study": found.estimator_study})
     (out / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n")
     return path
