@@ -26,8 +26,9 @@ import subprocess
 import sys
 import time
 from collections import Counter
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, NoReturn
 
 from ...firmware.config import Config
 from ...firmware.references import make_reference
@@ -258,27 +259,104 @@ def run_hil(
         (the node process's own figures at exit) and ``frame_log`` (frames counted in the log).
     """
     raise_if_signalled()  # a signal already stopped a run in this process: start no other
-    import can
+    s = _HilSession(cfg=cfg, scenario=scenario, mode=mode, spec=_checked_spec(cfg, mode, node, spec), seed=seed,
+                    out_dir=out_dir, node=node, rt_priority=rt_priority, hook=hook)
+    guard, own_guard = _take_guard(guard, handle_signals)
+    early: Interrupted | None = None
+    probe_result: dict[str, Any] | None = None
+    try:
+        meta = _set_up(s, guard, on_node_started, frame_log, stall_probe, config_path)
+        # Telemetry streams to out_dir as the run goes (a real-time loop drains raw binary rows, converted to CSV
+        # once it has stopped: formatting text in the drain would stall a cycle for milliseconds).
+        res = run_case(cfg, scenario, controller, hal="can", seed=seed, duration_s=duration_s, out_dir=out_dir,
+                       realtime=s.realtime, progress=progress, extra_meta={"hil": meta}, hal_kwargs=s.hal_kwargs,
+                       stop_on_fault=stop_on_fault, guard=guard, keep_telemetry=keep_telemetry,
+                       on_running=on_running)
+    except Interrupted as exc:  # a set-up phase: the node is stopped below, then metrics.json says where it was
+        early = exc
+    finally:
+        probe_result = _tear_down(s)
+        if own_guard and early is None and sys.exc_info()[0] is not None:
+            guard.__exit__()  # an error unwinds: the guard goes with it (else it stays until metrics.json is written)
+    if early is not None:
+        _record_interrupted(s, early, guard, own_guard)
+    if probe_result is not None:
+        _attach_probe(res, probe_result, s)
+    try:
+        return _finish_hil(res, s.node_proc, s.in_process, out_dir, s.writer, guard)
+    finally:
+        if own_guard:
+            guard.__exit__()
 
+
+def _checked_spec(cfg: Config, mode: str, node: str, spec: BusSpec | None) -> BusSpec:
+    """The run's bus (``spec``, else the configuration's), checked, with ``mode`` and ``node`` checked first."""
     if mode not in MODES:
         raise HilError(f"mode {mode!r}: must be one of {', '.join(MODES)}")
     if node not in ("spawn", "external"):
         raise HilError(f"node {node!r}: must be 'spawn' or 'external'")
     spec = spec if spec is not None else BusSpec.from_config(cfg)
     spec.check()
-    realtime = mode == "realtime"
-    hal_kwargs: dict[str, Any] = {"mode": mode}
-    if hook is not None:
-        hal_kwargs["hook"] = hook
-    node_proc: NodeProcess | None = None
-    writer = None
-    in_process = None
-    if out_dir is not None:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    gc_was_enabled = gc.isenabled()
-    rt_applied = 0
-    probe: Any = None
-    probe_result: dict[str, Any] | None = None
+    return spec
+
+
+def _set_up(s: _HilSession, guard: StopOnSignals, on_node_started: Callable[[NodeProcess], None] | None,
+            frame_log: bool, stall_probe: bool, config_path: Path | None) -> dict[str, Any]:
+    """Everything before the loop: the nodes' side of the bus, the frame log, real-time scheduling, the stall
+    probe; returns the run's ``metrics["hil"]``."""
+    import can
+
+    _open_bus_side(s, guard, on_node_started)
+    if frame_log and s.out_dir is not None:
+        s.writer = can.Logger(str(s.out_dir / "frames.log"))
+        s.hal_kwargs["log_writer"] = s.writer
+    _enter_realtime(s)
+    meta = {"mode": s.mode, "bus": s.spec.describe(),
+            "node": s.node if s.spec.interface != "virtual" else "in-process",
+            "rt_priority": s.rt_applied, "config": str(config_path) if config_path is not None else None}
+    if s.realtime and stall_probe:
+        s.probe = _start_probe(s.cfg, s.out_dir)
+    return meta
+
+
+@dataclass
+class _HilSession:
+    """What the steps of :func:`run_hil` share: the run's settings and everything it started, to stop again."""
+
+    cfg: Config
+    scenario: str
+    mode: str
+    spec: BusSpec
+    seed: int
+    out_dir: Path | None
+    node: str  # "spawn" or "external"
+    rt_priority: int  # real time: SCHED_FIFO for the loop and the node process at this priority (0: don't)
+    hook: Any = None  # the firmware side's FrameHook, between its codec and the bus
+    hal_kwargs: dict[str, Any] = field(default_factory=dict)  # for the can HAL (make_hal)
+    node_proc: NodeProcess | None = None  # the spawned node process
+    in_process: tuple[Any, Any, Any] | None = None  # the virtual interface's (fw_bus, node_bus, DriverNodes)
+    writer: Any = None  # the frame log (can.Logger)
+    probe: Any = None  # the StallProbe beside a real-time loop
+    gc_was_enabled: bool = True
+    rt_applied: int = 0  # the SCHED_FIFO priority this process got (0: none)
+    old_policy: tuple[int, Any] | None = None  # the scheduler policy and param to restore
+
+    def __post_init__(self) -> None:
+        self.hal_kwargs.setdefault("mode", self.mode)
+        if self.hook is not None:
+            self.hal_kwargs["hook"] = self.hook
+        if self.out_dir is not None:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.gc_was_enabled = gc.isenabled()
+
+    @property
+    def realtime(self) -> bool:
+        return self.mode == "realtime"
+
+
+def _take_guard(guard: StopOnSignals | None, handle_signals: bool) -> tuple[StopOnSignals, bool]:
+    """The caller's signal guard (its phase set back to this run's set-up), or one of our own, entered where this
+    is the main thread and signals are ours to handle: ``(guard, own_guard)``."""
     import threading
 
     if guard is not None:
@@ -288,123 +366,139 @@ def run_hil(
         guard = StopOnSignals()
     if own_guard:
         guard.__enter__()
-    early: Interrupted | None = None
-    try:
-        if spec.interface == "virtual":
-            if node == "external":
-                raise HilError("--interface virtual cannot reach nodes outside this process")
-            from ...host_sim.driver_node import DriverNodes
-            from ...host_sim.world import make_world
+    return guard, own_guard
 
-            from ...hal.can.secoc.endpoints import fw_receive_ids, node_receive_ids
 
-            secoc = bool(cfg.can.secoc)
-            fw_ids = fw_receive_ids(secoc, bool(cfg.can.beacon_frame))
-            ids_fw = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in fw_ids]
-            ids_node = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in node_receive_ids(secoc)]
-            channel = f"{spec.channel}-{os.getpid()}-{time.monotonic_ns()}"
-            fw_bus = can.Bus(interface="virtual", channel=channel, can_filters=ids_fw)
-            node_bus = can.Bus(interface="virtual", channel=channel, can_filters=ids_node)
-            start_pose = make_reference(scenario, cfg).start_pose
-            in_process = (fw_bus, node_bus, DriverNodes(cfg, node_bus, make_world(cfg, seed, start_pose), mode=mode))
-            in_process[2].poll(0.0)  # the first heartbeat
-            hal_kwargs.update(bus=fw_bus, pump=in_process[2].poll)
-        else:
-            hal_kwargs["spec"] = spec
-            if node == "spawn":
-                guard.phase = "node start-up"
-                tag = f"mwomr-node-{os.getpid()}-{time.monotonic_ns()}"
-                scratch = Path(os.environ.get("TMPDIR", "/tmp"))
-                log_path = out_dir / "node.log" if out_dir is not None else scratch / f"{tag}.log"
-                # The node loads the very configuration the firmware runs with (also what Config.replace changed).
-                node_cfg = write_config_toml(
-                    cfg, out_dir / "config.toml" if out_dir is not None else scratch / f"{tag}.toml")
-                # The node process stands in for driver hardware with CPUs of its own: in real time it runs under
-                # SCHED_FIFO too (just below the loop's realtime.priority, unless rt_priority says otherwise), or a
-                # loaded host starves it and its late answers read as stale feedback (96.9 % fresh at normal
-                # priority on this 2-core VM under load). Where refused, it runs on the normal scheduler.
-                node_prio = rt_priority if rt_priority else max(0, int(cfg.realtime.priority) - 1)
-                node_proc = NodeProcess.start(spec, log_path, mode=mode, scenario=scenario, seed=seed,
-                                              config_path=node_cfg, rt_priority=node_prio if realtime else 0)
-                node_proc.wait_ready()
-                if on_node_started is not None:
-                    on_node_started(node_proc)
-        if frame_log and out_dir is not None:
-            writer = can.Logger(str(out_dir / "frames.log"))
-            hal_kwargs["log_writer"] = writer
-        rt_applied = 0
-        if realtime and rt_priority:
-            try:
-                old_policy = (os.sched_getscheduler(0), os.sched_getparam(0))
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
-                rt_applied = rt_priority
-            except (AttributeError, OSError):
-                pass
-        if realtime:
-            # The loop allocates nothing that needs the cycle collector; freezing what exists keeps a collection
-            # from scanning the whole heap in the middle of a 1 ms cycle.
-            gc.collect()
-            gc.freeze()
-        meta = {"mode": mode, "bus": spec.describe(), "node": node if spec.interface != "virtual" else "in-process",
-                "rt_priority": rt_applied, "config": str(config_path) if config_path is not None else None}
-        if realtime and stall_probe:
-            # Beside the loop from its start: an independent witness of the host's stalls (needs out_dir's files).
-            from .stall_probe import StallProbe
+def _open_bus_side(s: _HilSession, guard: StopOnSignals,
+                   on_node_started: Callable[[NodeProcess], None] | None) -> None:
+    """The nodes' side of the bus: in this process on the virtual interface, else the spawned node process
+    (ready) or, with ``node="external"``, nobody started here."""
+    if s.spec.interface == "virtual":
+        if s.node == "external":
+            raise HilError("--interface virtual cannot reach nodes outside this process")
+        _start_in_process_nodes(s)
+        return
+    s.hal_kwargs["spec"] = s.spec
+    if s.node == "spawn":
+        guard.phase = "node start-up"
+        _start_node_process(s)
+        if on_node_started is not None and s.node_proc is not None:
+            on_node_started(s.node_proc)
 
-            probe = StallProbe.start(out_dir if out_dir is not None else Path(os.environ.get("TMPDIR", "/tmp"))
-                                     / f"mwomr-probe-{os.getpid()}-{time.monotonic_ns()}",
-                                     int(cfg.realtime.priority), spike_us=1000)
-        # Telemetry streams to out_dir as the run goes (a real-time loop drains raw binary rows, converted to CSV
-        # once it has stopped: formatting text in the drain would stall a cycle for milliseconds).
-        res = run_case(cfg, scenario, controller, hal="can", seed=seed, duration_s=duration_s, out_dir=out_dir,
-                       realtime=realtime, progress=progress, extra_meta={"hil": meta}, hal_kwargs=hal_kwargs,
-                       stop_on_fault=stop_on_fault, guard=guard, keep_telemetry=keep_telemetry,
-                       on_running=on_running)
-    except Interrupted as exc:  # a set-up phase: the node is stopped below, then metrics.json says where it was
-        early = exc
-    finally:
-        if probe is not None:
-            probe_result = probe.stop()
-        if rt_applied:
-            try:
-                os.sched_setscheduler(0, old_policy[0], old_policy[1])
-            except OSError:
-                pass
-        if realtime:
-            gc.unfreeze()
-            if gc_was_enabled:
-                gc.enable()
-        if writer is not None:
-            writer.stop()
-        if node_proc is not None:
-            node_proc.stop()
-        if in_process is not None:
-            in_process[0].shutdown()
-            in_process[1].shutdown()
-        if own_guard and early is None and sys.exc_info()[0] is not None:
-            guard.__exit__()  # an error unwinds: the guard goes with it (else it stays until metrics.json is written)
-    if early is not None:
-        node_info: dict[str, Any] = {}
-        if node_proc is not None:
-            node_info = {"node": node_proc.exit_stats(), "node_exit_status": node_proc.proc.returncode}
+
+def _start_in_process_nodes(s: _HilSession) -> None:
+    """The virtual interface cannot leave the process: both buses and the driver nodes here, the nodes served
+    from the HAL's waits (``pump``)."""
+    import can
+
+    from ...hal.can.secoc.endpoints import fw_receive_ids, node_receive_ids
+    from ...host_sim.driver_node import DriverNodes
+    from ...host_sim.world import make_world
+
+    cfg = s.cfg
+    secoc = bool(cfg.can.secoc)
+    fw_ids = fw_receive_ids(secoc, bool(cfg.can.beacon_frame))
+    ids_fw = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in fw_ids]
+    ids_node = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in node_receive_ids(secoc)]
+    channel = f"{s.spec.channel}-{os.getpid()}-{time.monotonic_ns()}"
+    fw_bus = can.Bus(interface="virtual", channel=channel, can_filters=ids_fw)
+    node_bus = can.Bus(interface="virtual", channel=channel, can_filters=ids_node)
+    start_pose = make_reference(s.scenario, cfg).start_pose
+    s.in_process = (fw_bus, node_bus, DriverNodes(cfg, node_bus, make_world(cfg, s.seed, start_pose), mode=s.mode))
+    s.in_process[2].poll(0.0)  # the first heartbeat
+    s.hal_kwargs.update(bus=fw_bus, pump=s.in_process[2].poll)
+
+
+def _start_node_process(s: _HilSession) -> None:
+    """``mwomr sim-node`` as a child process on the run's configuration, waited for until ready."""
+    cfg, out_dir = s.cfg, s.out_dir
+    tag = f"mwomr-node-{os.getpid()}-{time.monotonic_ns()}"
+    scratch = Path(os.environ.get("TMPDIR", "/tmp"))
+    log_path = out_dir / "node.log" if out_dir is not None else scratch / f"{tag}.log"
+    # The node loads the very configuration the firmware runs with (also what Config.replace changed).
+    node_cfg = write_config_toml(cfg, out_dir / "config.toml" if out_dir is not None else scratch / f"{tag}.toml")
+    # The node process stands in for driver hardware with CPUs of its own: in real time it runs under SCHED_FIFO
+    # too (just below the loop's realtime.priority, unless rt_priority says otherwise), or a loaded host starves
+    # it and its late answers read as stale feedback (96.9 % fresh at normal priority on this 2-core VM under
+    # load). Where refused, it runs on the normal scheduler.
+    node_prio = s.rt_priority if s.rt_priority else max(0, int(cfg.realtime.priority) - 1)
+    s.node_proc = NodeProcess.start(s.spec, log_path, mode=s.mode, scenario=s.scenario, seed=s.seed,
+                                    config_path=node_cfg, rt_priority=node_prio if s.realtime else 0)
+    s.node_proc.wait_ready()
+
+
+def _enter_realtime(s: _HilSession) -> None:
+    """Real time: SCHED_FIFO at ``rt_priority`` where given and allowed, and the cycle collector's heap frozen."""
+    s.rt_applied = 0
+    if s.realtime and s.rt_priority:
         try:
-            write_interrupted(out_dir, early, **node_info)
-        finally:
-            if own_guard:
-                guard.__exit__()
-        raise early
-    if probe_result is not None:
-        res.metrics["stall_probe"] = _attribute(probe_result, res, cfg)
-        if out_dir is None:  # its files went to a scratch folder of its own: the summary is all that stays
-            import shutil
+            old_policy = (os.sched_getscheduler(0), os.sched_getparam(0))
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(s.rt_priority))
+            s.old_policy = old_policy
+            s.rt_applied = s.rt_priority
+        except (AttributeError, OSError):
+            pass
+    if s.realtime:
+        # The loop allocates nothing that needs the cycle collector; freezing what exists keeps a collection
+        # from scanning the whole heap in the middle of a 1 ms cycle.
+        gc.collect()
+        gc.freeze()
 
-            shutil.rmtree(probe.out_dir, ignore_errors=True)
-            res.metrics["stall_probe"]["files"] = []
+
+def _start_probe(cfg: Config, out_dir: Path | None) -> Any:
+    """``cyclictest`` beside the loop from its start: an independent witness of the host's stalls (its files in
+    ``out_dir``, else a scratch folder)."""
+    from .stall_probe import StallProbe
+
+    return StallProbe.start(out_dir if out_dir is not None else Path(os.environ.get("TMPDIR", "/tmp"))
+                            / f"mwomr-probe-{os.getpid()}-{time.monotonic_ns()}",
+                            int(cfg.realtime.priority), spike_us=1000)
+
+
+def _tear_down(s: _HilSession) -> dict[str, Any] | None:
+    """Stop what the run started, whatever ended it: the probe (its result returned), the scheduler and the
+    collector back, the frame log, the node process, the in-process buses."""
+    probe_result = s.probe.stop() if s.probe is not None else None
+    if s.rt_applied and s.old_policy is not None:
+        try:
+            os.sched_setscheduler(0, s.old_policy[0], s.old_policy[1])
+        except OSError:
+            pass
+    if s.realtime:
+        gc.unfreeze()
+        if s.gc_was_enabled:
+            gc.enable()
+    if s.writer is not None:
+        s.writer.stop()
+    if s.node_proc is not None:
+        s.node_proc.stop()
+    if s.in_process is not None:
+        s.in_process[0].shutdown()
+        s.in_process[1].shutdown()
+    return probe_result
+
+
+def _record_interrupted(s: _HilSession, early: Interrupted, guard: StopOnSignals, own_guard: bool) -> NoReturn:
+    """A signal in a set-up phase: ``metrics.json`` naming the phase (and the node's figures), then raised on."""
+    node_info: dict[str, Any] = {}
+    if s.node_proc is not None:
+        node_info = {"node": s.node_proc.exit_stats(), "node_exit_status": s.node_proc.proc.returncode}
     try:
-        return _finish_hil(res, node_proc, in_process, out_dir, writer, guard)
+        write_interrupted(s.out_dir, early, **node_info)
     finally:
         if own_guard:
             guard.__exit__()
+    raise early
+
+
+def _attach_probe(res: RunResult, probe_result: dict[str, Any], s: _HilSession) -> None:
+    """The stall probe's summary into the metrics; without ``out_dir`` its scratch files go."""
+    res.metrics["stall_probe"] = _attribute(probe_result, res, s.cfg)
+    if s.out_dir is None:  # its files went to a scratch folder of its own: the summary is all that stays
+        import shutil
+
+        shutil.rmtree(s.probe.out_dir, ignore_errors=True)
+        res.metrics["stall_probe"]["files"] = []
 
 
 def _attribute(probe: dict[str, Any], res: RunResult, cfg: Config) -> dict[str, Any]:
