@@ -7,7 +7,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Mapping
 
 from ...firmware.laws import LAWS
 from ...firmware.references import SCENARIOS
@@ -19,6 +19,10 @@ from .args import (add_bus_args, add_config_args, add_controller_arg, add_durati
                    add_mcap_arg, add_mode_arg, add_output_args, add_plant_arg, add_seed_arg, check_duration,
                    check_out_dir, parse_controllers, plot_runs, recording_interruptions,
                    run_guarded, write_mcaps)
+
+if TYPE_CHECKING:
+    from ...firmware.config import Config
+    from ..runs.runner import RunResult
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -64,17 +68,40 @@ def _run(args: argparse.Namespace, guard: Any) -> int:
 
 
 def _preflight_and_run(args: argparse.Namespace, guard: Any, controllers: list[str], out: Path) -> int:
-    from ...hal import HalError
-    from ...hal.can.bus import BusSpec
-    from ..runs.hil import run_hil
+    cfg, duration = _checked_inputs(args)
+    results = _run_controllers(args, guard, controllers, out, cfg, duration)
+    stopped = next((r for r in results.values() if r.interrupted), None)
+    if stopped is not None:  # EXIT_CODES.md: 128 + N, after the telemetry and metrics.json are on disk
+        print(f"mwomr hil: interrupted by {stopped.interrupted} after {stopped.cycles} cycles; wrote {out}/",
+              file=sys.stderr)
+        return stopped.exit_status
+    if args.mcap:
+        write_mcaps(results, out)
+    figures = [] if args.no_plots else plot_runs(args.scenario, results, out)
+    from ..runs.summary import fault_text, faulted
+
+    faults = [fault_text(f"{args.scenario}/{k}", r.metrics, r.telemetry) for k, r in results.items()
+              if faulted(r.metrics)]
+    if args.json:
+        metrics = {k: r.metrics for k, r in results.items()}
+        print(json.dumps(metrics if len(metrics) > 1 else next(iter(metrics.values())), indent=2))
+        return _fault_exit(faults, results, args.scenario)
+    _print_summary(args, cfg, results)
+    print(f"wrote {out}/ (per controller: telemetry.csv{', telemetry.mcap' if args.mcap else ''}, metrics.json,"
+          " frames.log, and node.log where a node"
+          f" process ran; {len(figures)} figures)", file=sys.stderr)
+    return _fault_exit(faults, results, args.scenario)
+
+
+def _checked_inputs(args: argparse.Namespace) -> tuple[Config, float]:
+    """Every check before anything starts (keys, run length, optional packages, the bus, the reference's
+    feasibility), so that a bad input stays one line: the configuration and the run length [s]."""
     from ...firmware.references import make_reference
-    from ..runs.progress import Progress
-    from ..runs.summary import fault_text, faulted, summary_lines
+    from ...hal.can.bus import BusSpec
+    from ...hal.can.secoc.endpoints import SecocSetupError, check_keys
 
     # The node process loads this very configuration (plant.model included): both sides step the same world.
     cfg = load_host_config(args.config, args.plant, args.localization)
-    from ...hal.can.secoc.endpoints import CLASSIC_WARNING, SecocSetupError, check_keys
-
     try:
         check_keys(cfg.can, nodes=args.node == "spawn")
     except SecocSetupError as exc:
@@ -87,12 +114,29 @@ def _preflight_and_run(args: argparse.Namespace, guard: Any, controllers: list[s
     if args.mcap:
         require_module("mcap", "telemetry as MCAP (--mcap)")
     # The bus as given, checked before anything starts (each run then derives its own auto group and port).
-    shared = args.node == "external"  # nodes started by hand: the shared auto endpoint, as `mwomr sim-node` uses
-    BusSpec.from_config(cfg, args.interface, args.channel, args.port, args.bitrate, shared=shared).check()
+    BusSpec.from_config(cfg, args.interface, args.channel, args.port, args.bitrate, shared=_shared(args)).check()
     # The last check (a reference beyond the drive's limits), then the gains line: a bad input stays one line.
     cfg = preflight_for_command("hil", cfg, args.scenario, args.infeasible, args.config, announce_gains=False)
     if args.duration is None:
         duration = make_reference(args.scenario, cfg).duration_s  # a time-scaled reference runs longer
+    return cfg, duration
+
+
+def _shared(args: argparse.Namespace) -> bool:
+    """Nodes started by hand (``--node external``): the shared auto endpoint, as `mwomr sim-node` uses."""
+    return bool(args.node == "external")
+
+
+def _run_controllers(args: argparse.Namespace, guard: Any, controllers: list[str], out: Path, cfg: Config,
+                     duration: float) -> dict[str, RunResult]:
+    """One run per controller, each on a bus and a node process of its own; the first a signal stopped ends the
+    series. The classic protocol's warning once the first run's nodes answered."""
+    from ...hal import HalError
+    from ...hal.can.bus import BusSpec
+    from ...hal.can.secoc.endpoints import CLASSIC_WARNING
+    from ..runs.hil import run_hil
+    from ..runs.progress import Progress
+
     warned: list[bool] = []
 
     def warn_classic() -> None:
@@ -106,19 +150,19 @@ def _preflight_and_run(args: argparse.Namespace, guard: Any, controllers: list[s
             if not cfg.can.secoc:
                 print(f"mwomr hil: WARNING: {CLASSIC_WARNING}", file=sys.stderr)
 
-    results = {}
+    period = float(cfg.loop.period_s)
+    results: dict[str, RunResult] = {}
     # The guard (run()) takes SIGTERM and SIGHUP as Ctrl-C: zero duty, the node stopped, the outputs written.
     for name in controllers:
         # Each run gets a bus of its own (a fresh auto group/port) and a fresh node process (a fresh plant).
-        spec = BusSpec.from_config(cfg, args.interface, args.channel, args.port, args.bitrate, shared=shared)
+        spec = BusSpec.from_config(cfg, args.interface, args.channel, args.port, args.bitrate, shared=_shared(args))
         bar = Progress(int(round(duration / period)), f"hil {args.mode} {args.scenario}/{name}",
                        enabled=not args.json, unit="cycle")
         try:
             res = run_hil(cfg, args.scenario, name, mode=args.mode, spec=spec, seed=args.seed,
                           duration_s=args.duration, out_dir=out / name, config_path=args.config,
                           node=args.node, frame_log=not args.no_frame_log, guard=guard, on_running=warn_classic,
-                          stall_probe=not args.no_stall_probe,
-                          progress=bar.on_cycle)
+                          stall_probe=not args.no_stall_probe, progress=bar.on_cycle)
         except HalError as exc:
             if args.node == "external" and ("not ready" in str(exc) or "sync exchange" in str(exc)):
                 # Nobody answered: say how the two processes meet (the same bus flags on both sides).
@@ -130,23 +174,16 @@ def _preflight_and_run(args: argparse.Namespace, guard: Any, controllers: list[s
         results[name] = res
         if res.interrupted:  # a signal stopped this run (its outputs are written): no further controller
             break
-    stopped = next((r for r in results.values() if r.interrupted), None)
-    if stopped is not None:  # EXIT_CODES.md: 128 + N, after the telemetry and metrics.json are on disk
-        print(f"mwomr hil: interrupted by {stopped.interrupted} after {stopped.cycles} cycles; wrote {out}/",
-              file=sys.stderr)
-        return stopped.exit_status
-    if args.mcap:
-        write_mcaps(results, out)
-    figures = []
-    if not args.no_plots:
-        figures = plot_runs(args.scenario, results, out)
-    metrics = {k: r.metrics for k, r in results.items()}
-    faults = [fault_text(f"{args.scenario}/{k}", r.metrics, r.telemetry) for k, r in results.items()
-              if faulted(r.metrics)]
-    if args.json:
-        print(json.dumps(metrics if len(metrics) > 1 else next(iter(metrics.values())), indent=2))
-        return _fault_exit(faults, results, args.scenario)
-    for k, m in metrics.items():
+    return results
+
+
+def _print_summary(args: argparse.Namespace, cfg: Config, results: Mapping[str, RunResult]) -> None:
+    """Per run: the summary line over its bus, the bus figures (stale feedback, frames, round trip) and, in real
+    time, the stall probe's line."""
+    from ..runs.summary import summary_lines
+
+    for k, r in results.items():
+        m = r.metrics
         hs = m.get("hal_stats", {})
         rtt = hs.get("round_trip_us", {})
         fl = m.get("frame_log") or {}
@@ -162,13 +199,9 @@ def _preflight_and_run(args: argparse.Namespace, guard: Any, controllers: list[s
             from ..runs.stall_probe import summary_line
 
             print(summary_line(m["stall_probe"], m["stall_probe"].get("loop_max_lateness_us")))
-    print(f"wrote {out}/ (per controller: telemetry.csv{', telemetry.mcap' if args.mcap else ''}, metrics.json,"
-          " frames.log, and node.log where a node"
-          f" process ran; {len(figures)} figures)", file=sys.stderr)
-    return _fault_exit(faults, results, args.scenario)
 
 
-def _fault_exit(faults: list[str], results: dict[str, Any], scenario: str) -> int:
+def _fault_exit(faults: list[str], results: Mapping[str, RunResult], scenario: str) -> int:
     """Exit status 3 with one line naming each faulted run's reason; else 4 with one line giving each degraded
     run's fresh share (real time, below safety.min_fresh_fraction); 0 when neither."""
     if faults:
