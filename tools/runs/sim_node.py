@@ -97,28 +97,17 @@ def serve_nodes(
         When the bus cannot be opened.
     """
     from ...firmware.references import make_reference
-    from ...hal import HalError
     from ...host_sim.driver_node import DriverNodes
     from ...host_sim.world import make_world
 
-    stop: dict[str, str | None] = {"why": None}
-
-    def on_signal(signum: int, _frame: Any) -> None:
-        stop["why"] = signal.Signals(signum).name
-
+    stop = _StopWhen(parent_pid)
     for s in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
-        signal.signal(s, on_signal)
-    parent = parent_pid
-    if parent is not None:
+        signal.signal(s, stop.on_signal)
+    if parent_pid is not None:
         _die_with_parent()
-        if os.getppid() != parent:
-            stop["why"] = "parent gone"
-    try:
-        from ...hal.can.secoc.endpoints import node_receive_ids
-
-        bus = spec.open(node_receive_ids(bool(cfg.can.secoc)) if cfg.can.id_filter else None, fd=bool(cfg.can.secoc))
-    except HalError as exc:
-        raise CliError(str(exc)) from None
+        if os.getppid() != parent_pid:
+            stop.why = "parent gone"
+    bus = _open_node_bus(cfg, spec)
     rt_refused = set_rt_priority(rt_priority)
     if rt_refused:
         (warn or _warn_stderr)(rt_refused)
@@ -135,35 +124,64 @@ def serve_nodes(
     except SecocSetupError as exc:  # an epoch file that cannot be advanced: the node must not send
         bus.shutdown()
         raise CliError(str(exc)) from None
-    t0 = time.monotonic()
-    deadline = t0 + duration_s if duration_s is not None else None
-    state = {"next_parent_check": t0 + PARENT_CHECK_S}
-
-    def should_stop() -> bool:
-        if stop["why"] is not None:
-            return True
-        now = time.monotonic()
-        if deadline is not None and now >= deadline:
-            stop["why"] = "duration"
-            return True
-        if parent is not None and now >= state["next_parent_check"]:
-            state["next_parent_check"] = now + PARENT_CHECK_S
-            if os.getppid() != parent:
-                stop["why"] = "parent gone"
-                return True
-        return False
-
+    t0 = stop.start(duration_s)
     firmware_flags = spec.cli_args()
     _emit({"event": "ready", "pid": os.getpid(), "bus": spec.describe(), "mode": mode, "seed": seed,
            "scenario": scenario, "start_pose": list(start_pose), "rt_priority": 0 if rt_refused else rt_priority,
            "firmware_flags": ["--node", "external", *firmware_flags]})
     try:
-        nodes.run(should_stop, max_wait_s=0.01 if mode == "lockstep" else 0.002)
+        nodes.run(stop.should_stop, max_wait_s=0.01 if mode == "lockstep" else 0.002)
     finally:
         bus.shutdown()
-        _emit({"event": "exit", "why": stop["why"] or "error", "wall_s": time.monotonic() - t0,
+        _emit({"event": "exit", "why": stop.why or "error", "wall_s": time.monotonic() - t0,
                "stats": nodes.stats()})
     return 0
+
+
+class _StopWhen:
+    """Why the nodes stop: a signal (its name), ``duration_s`` ("duration") or the parent's death ("parent
+    gone", polled every :data:`PARENT_CHECK_S`); ``why`` stays None while they run."""
+
+    def __init__(self, parent_pid: int | None) -> None:
+        self.why: str | None = None
+        self.parent = parent_pid
+        self.deadline: float | None = None  # [s] monotonic
+        self.next_parent_check = 0.0  # [s] monotonic
+
+    def on_signal(self, signum: int, _frame: Any) -> None:
+        self.why = signal.Signals(signum).name
+
+    def start(self, duration_s: float | None) -> float:
+        """The serving starts now: the deadline set, the first parent poll due; returns the start [s, monotonic]."""
+        t0 = time.monotonic()
+        self.deadline = t0 + duration_s if duration_s is not None else None
+        self.next_parent_check = t0 + PARENT_CHECK_S
+        return t0
+
+    def should_stop(self) -> bool:
+        if self.why is not None:
+            return True
+        now = time.monotonic()
+        if self.deadline is not None and now >= self.deadline:
+            self.why = "duration"
+            return True
+        if self.parent is not None and now >= self.next_parent_check:
+            self.next_parent_check = now + PARENT_CHECK_S
+            if os.getppid() != self.parent:
+                self.why = "parent gone"
+                return True
+        return False
+
+
+def _open_node_bus(cfg: Config, spec: BusSpec) -> Any:
+    """The nodes' side of the bus (filtered to the IDs they receive where ``can.id_filter``; FD with SecOC)."""
+    from ...hal import HalError
+    from ...hal.can.secoc.endpoints import node_receive_ids
+
+    try:
+        return spec.open(node_receive_ids(bool(cfg.can.secoc)) if cfg.can.id_filter else None, fd=bool(cfg.can.secoc))
+    except HalError as exc:
+        raise CliError(str(exc)) from None
 
 
 def read_events(path: Path) -> list[dict[str, Any]]:
