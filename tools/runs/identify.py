@@ -230,87 +230,119 @@ def identify(
         raise ValueError(f"hold {hold_s} s: must be in [0.05, 5] s")
     if not (math.isfinite(max_travel_m) and max_travel_m > 0.0):
         raise ValueError(f"max_travel_m {max_travel_m}: must be > 0 m")
-    cfg: Config = hal.cfg
-    T = float(cfg.loop.period_s)
-    supply = float(cfg.drive.supply_voltage_V)
-    cpr = int(cfg.encoder.counts_per_rev)
-    r, ab = float(cfg.robot.r_m), float(cfg.robot.a_m + cfg.robot.b_m)
-    speed_limit = float(cfg.safety.wheel_speed_limit_rad_s)
-    rad = 2.0 * math.pi / cpr
+    drive = _Drive.of(hal.cfg)
+    rec = _Record()
     counts = [0, 0, 0, 0]
-    total = [0, 0, 0, 0]
-    prev = [0, 0, 0, 0]
-    pose = [0.0, 0.0, 0.0]
-    rate = [0.0, 0.0, 0.0]
-    speed = [0.0, 0.0, 0.0, 0.0]
-    max_speed = 0.0
-    max_travel = 0.0
     truth = [0.0] * 7
-    has_truth = bool(getattr(hal, "has_truth", False))
-    true_start = (0.0, 0.0)
-    true_travel: float | None = None
-    accel: float | None = None
     try:
         hal.configure()
         hal.activate()
         if not hal.read(counts):
             raise IdentifyAborted("no encoder feedback after activation: see the HAL's error")
-        if has_truth and hal.read_truth(truth):
-            true_start = (truth[0], truth[1])
-            true_travel = 0.0
-        still = _wait_still(hal, counts, STILL_TIMEOUT_S, T)
+        if bool(getattr(hal, "has_truth", False)) and hal.read_truth(truth):
+            rec.true_start = (truth[0], truth[1])
+            rec.true_travel = 0.0
+        rec.still = _wait_still(hal, counts, STILL_TIMEOUT_S, drive.T)
         if lifted:
             segments = excitation_segments(duty, hold_s)
         else:
-            accel = _probe_accel(hal, counts, duty, T, rad)
-            _wait_still(hal, counts, STILL_TIMEOUT_S, T)
-            hold_s = design_hold(max_travel_m, accel, r, hold_s)
+            rec.accel = _probe_accel(hal, counts, duty, drive.T, drive.rad)
+            _wait_still(hal, counts, STILL_TIMEOUT_S, drive.T)
+            hold_s = design_hold(max_travel_m, rec.accel, drive.r, hold_s)
             segments = doublet_segments(duty, hold_s, DOUBLET_GAP_S)
         plan: list[Sequence[float]] = []
         for duties, sec in segments:
-            plan += [duties] * int(round(sec / T))
-        n = len(plan)
-        cmd = np.zeros((n, 4))
-        cnt = np.zeros((n + 1, 4))
-        prev[:] = counts
-        for k, duties in enumerate(plan):
-            hal.write(duties)
-            hal.wait_tick()
-            if not hal.read(counts):
-                raise IdentifyAborted(f"no fresh encoder feedback at period {k}: see the HAL's error")
-            for j in range(4):
-                dc = encoder_delta(counts[j], prev[j])
-                prev[j] = counts[j]
-                total[j] += dc
-                speed[j] = dc * rad / T
-                cmd[k, j] = duties[j] * supply
-            cnt[k + 1] = total
-            w = max(abs(s) for s in speed)
-            max_speed = max(max_speed, w)
-            if w > speed_limit:
-                raise IdentifyAborted(f"a wheel reached {w:.0f} rad/s at period {k}, beyond "
-                                      f"safety.wheel_speed_limit_rad_s = {speed_limit:g}: lower --duty")
-            if true_travel is not None and hal.read_truth(truth):
-                true_travel = max(true_travel, math.hypot(truth[0] - true_start[0], truth[1] - true_start[1]))
-            if not lifted:
-                wheel_to_pose_rate(pose[2], speed, r, ab, rate)
-                pose[0] += rate[0] * T
-                pose[1] += rate[1] * T
-                pose[2] += rate[2] * T
-                d = math.hypot(pose[0], pose[1])
-                max_travel = max(max_travel, d)
-                if d > max_travel_m:
-                    hal.write([0.0, 0.0, 0.0, 0.0])  # at once, in this period: the close below zeroes it again
-                    raise IdentifyAborted(f"the robot travelled {d:.2f} m from its start, beyond the envelope "
-                                          f"--max-travel-m {max_travel_m:g}: give it room, lower --duty or "
-                                          "--hold, or identify it lifted")
-            if progress is not None and (k % 500 == 0 or k == n - 1):
-                progress(k + 1, n)
+            plan += [duties] * int(round(sec / drive.T))
+        _excite(hal, counts, truth, plan, drive, rec, None if lifted else max_travel_m, progress)
     finally:
         hal.close()
-    fit = fit_eq9(cmd, cnt, T, cpr, filter_hz=filter_hz)
-    return IdentifyResult(hal.name, lifted, duty, hold_s, supply, cpr, n, max_speed, max_travel, still, fit,
-                          max_travel_m, accel, true_travel, cmd, cnt)
+    fit = fit_eq9(rec.cmd, rec.cnt, drive.T, drive.cpr, filter_hz=filter_hz)
+    return IdentifyResult(hal.name, lifted, duty, hold_s, drive.supply, drive.cpr, len(rec.cmd), rec.max_speed,
+                          rec.max_travel, rec.still, fit, max_travel_m, rec.accel, rec.true_travel, rec.cmd, rec.cnt)
+
+
+@dataclass(frozen=True)
+class _Drive:
+    """The configuration's figures the excitation uses."""
+
+    T: float  # [s] loop period
+    supply: float  # [V]
+    cpr: int  # encoder counts per wheel revolution
+    r: float  # [m] wheel radius
+    ab: float  # [m] a + b
+    speed_limit: float  # [rad/s] safety.wheel_speed_limit_rad_s
+    rad: float  # [rad] per count
+
+    @classmethod
+    def of(cls, cfg: Config) -> _Drive:
+        cpr = int(cfg.encoder.counts_per_rev)
+        return cls(T=float(cfg.loop.period_s), supply=float(cfg.drive.supply_voltage_V), cpr=cpr,
+                   r=float(cfg.robot.r_m), ab=float(cfg.robot.a_m + cfg.robot.b_m),
+                   speed_limit=float(cfg.safety.wheel_speed_limit_rad_s), rad=2.0 * math.pi / cpr)
+
+
+@dataclass
+class _Record:
+    """What the excitation recorded: the commands [V] and cumulative counts the fit takes, and its limits' figures."""
+
+    cmd: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # (n, 4) [V]
+    cnt: np.ndarray = field(default_factory=lambda: np.zeros((1, 4)))  # (n + 1, 4) cumulative counts
+    max_speed: float = 0.0  # [rad/s] the fastest wheel
+    max_travel: float = 0.0  # [m] dead-reckoned, from the start
+    still: bool = False  # the robot was still before the excitation
+    accel: float | None = None  # [rad/s^2] the probed wheel acceleration (on the floor)
+    true_start: tuple[float, float] = (0.0, 0.0)  # [m]
+    true_travel: float | None = None  # [m] where the HAL knows the truth
+
+
+def _excite(hal: Hal, counts: list[int], truth: list[float], plan: Sequence[Sequence[float]], drive: _Drive,
+            rec: _Record, max_travel_m: float | None, progress: Callable[[int, int], None] | None) -> None:
+    """Write ``plan`` one duty set per period and record the counts into ``rec``; abort (zero duty first) past
+    the wheel speed limit or, on the floor (``max_travel_m`` given), the travel envelope."""
+    T, rad, supply, speed_limit = drive.T, drive.rad, drive.supply, drive.speed_limit
+    n = len(plan)
+    cmd = np.zeros((n, 4))
+    cnt = np.zeros((n + 1, 4))
+    rec.cmd, rec.cnt = cmd, cnt
+    total = [0, 0, 0, 0]
+    prev = list(counts)
+    pose = [0.0, 0.0, 0.0]
+    rate = [0.0, 0.0, 0.0]
+    speed = [0.0, 0.0, 0.0, 0.0]
+    for k, duties in enumerate(plan):
+        hal.write(duties)
+        hal.wait_tick()
+        if not hal.read(counts):
+            raise IdentifyAborted(f"no fresh encoder feedback at period {k}: see the HAL's error")
+        for j in range(4):
+            dc = encoder_delta(counts[j], prev[j])
+            prev[j] = counts[j]
+            total[j] += dc
+            speed[j] = dc * rad / T
+            cmd[k, j] = duties[j] * supply
+        cnt[k + 1] = total
+        w = max(abs(s) for s in speed)
+        rec.max_speed = max(rec.max_speed, w)
+        if w > speed_limit:
+            raise IdentifyAborted(f"a wheel reached {w:.0f} rad/s at period {k}, beyond "
+                                  f"safety.wheel_speed_limit_rad_s = {speed_limit:g}: lower --duty")
+        if rec.true_travel is not None and hal.read_truth(truth):
+            rec.true_travel = max(rec.true_travel, math.hypot(truth[0] - rec.true_start[0],
+                                                              truth[1] - rec.true_start[1]))
+        if max_travel_m is not None:
+            wheel_to_pose_rate(pose[2], speed, drive.r, drive.ab, rate)
+            pose[0] += rate[0] * T
+            pose[1] += rate[1] * T
+            pose[2] += rate[2] * T
+            d = math.hypot(pose[0], pose[1])
+            rec.max_travel = max(rec.max_travel, d)
+            if d > max_travel_m:
+                hal.write([0.0, 0.0, 0.0, 0.0])  # at once, in this period: the close below zeroes it again
+                raise IdentifyAborted(f"the robot travelled {d:.2f} m from its start, beyond the envelope "
+                                      f"--max-travel-m {max_travel_m:g}: give it room, lower --duty or "
+                                      "--hold, or identify it lifted")
+        if progress is not None and (k % 500 == 0 or k == n - 1):
+            progress(k + 1, n)
 
 
 def simulated_hal(cfg: Config, seed: int = 0, lifted: bool = False) -> Hal:
