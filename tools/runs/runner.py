@@ -168,22 +168,7 @@ def run_case(
     period = float(cfg.loop.period_s)
     n = int(round(duration / period))
     keep_rows = n if keep_telemetry and n <= KEEP_TELEMETRY_MAX_ROWS else 0
-    kwargs: dict[str, Any] = {}
-    recorder: PlantRecorder | None = None
-    if hal == "loopback":
-        from ...host_sim.world import make_world
-
-        world = make_world(cfg, seed, reference.start_pose)
-        # Record what only the plant knows (slip, torque, current) for the metrics; the world steps the recorder,
-        # which keeps at most as many periods as the telemetry kept in memory.
-        recorder = PlantRecorder(world.plant, min(n, KEEP_TELEMETRY_MAX_ROWS), float(cfg.robot.r_m),
-                                 str(cfg.plant.model))
-        world.plant = recorder
-        kwargs = {"world": world}
-    if hal_kwargs:
-        if "world" in hal_kwargs:
-            recorder = None  # the caller's own world: not the one recorded
-        kwargs.update(hal_kwargs)
+    kwargs, recorder = _hal_kwargs(cfg, hal, seed, reference.start_pose, n, hal_kwargs)
 
     def build(cfg: Config, clock: Any) -> Any:
         return make_hal(hal, cfg, clock, **kwargs) if hal_factory is None else hal_factory(cfg, clock, **kwargs)
@@ -215,6 +200,42 @@ def run_case(
             write_interrupted(out_dir, exc)
         raise
     sink = _Collector(keep_rows, store)
+    guard, own_guard = _loop_guard(guard, handle_signals, loop)
+    try:
+        return _run_and_record(cfg, scenario, app, sink, store, guard, out_dir, scratch, keep_rows, recorder, hal,
+                               seed, duration, period, progress, rt, stop_on_fault, extra_meta, on_running)
+    finally:
+        if own_guard:
+            guard.__exit__()
+
+
+def _hal_kwargs(cfg: Config, hal: str, seed: int, start_pose: Sequence[float], n: int,
+                hal_kwargs: dict[str, Any] | None) -> tuple[dict[str, Any], PlantRecorder | None]:
+    """The backend's constructor arguments, and the recorder of the plant's own figures: the loopback backend
+    gets the world of ``cfg`` (its plant recorded for ``n`` periods at most); ``hal_kwargs`` go on top (the
+    caller's own world is not recorded)."""
+    kwargs: dict[str, Any] = {}
+    recorder: PlantRecorder | None = None
+    if hal == "loopback":
+        from ...host_sim.world import make_world
+
+        world = make_world(cfg, seed, start_pose)
+        # Record what only the plant knows (slip, torque, current) for the metrics; the world steps the recorder,
+        # which keeps at most as many periods as the telemetry kept in memory.
+        recorder = PlantRecorder(world.plant, min(n, KEEP_TELEMETRY_MAX_ROWS), float(cfg.robot.r_m),
+                                 str(cfg.plant.model))
+        world.plant = recorder
+        kwargs = {"world": world}
+    if hal_kwargs:
+        if "world" in hal_kwargs:
+            recorder = None  # the caller's own world: not the one recorded
+        kwargs.update(hal_kwargs)
+    return kwargs, recorder
+
+
+def _loop_guard(guard: StopOnSignals | None, handle_signals: bool, loop: Any) -> tuple[StopOnSignals, bool]:
+    """The signal guard of the loop (the caller's, now watching ``loop``, or one of our own, entered in the main
+    thread when signals are ours): ``(guard, own_guard)``."""
     own_guard = guard is None and handle_signals and threading.current_thread() is threading.main_thread()
     if guard is None:
         guard = StopOnSignals(loop)
@@ -223,12 +244,7 @@ def run_case(
         guard.phase = "running"  # "start-up sync" until the loop is RUNNING (StopOnSignals.current_phase)
     if own_guard:
         guard.__enter__()
-    try:
-        return _run_and_record(cfg, scenario, app, sink, store, guard, out_dir, scratch, keep_rows, recorder, hal,
-                               seed, duration, period, progress, rt, stop_on_fault, extra_meta, on_running)
-    finally:
-        if own_guard:
-            guard.__exit__()
+    return guard, own_guard
 
 
 def write_interrupted(out_dir: Path | None, exc: Interrupted, state: str = "INIT", **extra: Any) -> None:
