@@ -883,12 +883,52 @@ def write_report(
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    figures = {k: [Path(p) for p in v] for k, v in figures.items()}
+    figs = {k: [Path(p) for p in v] for k, v in figures.items()}
 
     est_all = evaluate_claims(cases, "estimate")
     any_truth = any(m.get("truth") for case in cases.values() for m in case.values())
     tru_all = evaluate_claims(cases, "truth") if any_truth else None
 
+    lines = _intro_lines(cases, out_dir, notes, faithful, judged)
+    lines += _case_sections(cases, figs, out_dir, est_all, tru_all, judged)
+    if judged:
+        lines += _judged_section("The paper's claims judged on seeds" + (" (ideal plant)" if faithful else ""),
+                                 judged, out_dir, figs.get("judged", ()))
+    seed_lines, seed_summary = _seed_section(seed_study, figs, out_dir)
+    lines += seed_lines
+    if estimator_study:
+        lines += ["## Wheel-speed estimators", ""] + _estimator_lines(estimator_study) + [""]
+    if figs.get("estimators"):
+        if not estimator_study:
+            lines += ["## Wheel-speed estimators", ""]
+        lines += _figure_lines(figs["estimators"], out_dir)
+
+    others = [k for k in figs if k not in cases and k not in ("seed_study", "estimators", "judged") and figs[k]]
+    for key in others:
+        lines += [f"## {key}", ""] + _figure_lines(figs[key], out_dir)
+
+    if cases or faithful is None:
+        heading = "## What holds and what does not" + (" (ideal plant)" if faithful is not None else "")
+        lines += [heading, ""] + (_judged_holds(judged) if judged else _holds_lines(est_all, tru_all))
+        lines += [f"- {s}" for s in seed_summary] + [""]
+    span = None
+    circle_ntsm = [x for x in ((seed_study or {}).get("circle") or {}).get("ntsm", ()) if x is not None]
+    if circle_ntsm:
+        span = (float(min(circle_ntsm)), float(max(circle_ntsm)))
+    for study in studies:
+        lines += _study_lines(study, span)
+    if faithful is not None:
+        lines += _faithful_lines(faithful, out_dir)
+
+    path = out_dir / "report.md"
+    path.write_text("\n".join(lines), encoding="utf-8")
+    return path
+
+
+def _intro_lines(cases: Mapping[str, CaseMetrics], out_dir: Path, notes: Sequence[str] | None,
+                 faithful: FaithfulWorld | None, judged: Sequence[JudgedColumn] | None) -> list[str]:
+    """The title, what the report does, the reality gap (with a faithful world), what was run, the runs table,
+    and how the verdicts read."""
     lines: list[str] = ["# Reproduction of the paper's experiments in simulation", ""]
     lines += [
         "Sun, Xie, Zheng, Man and He compare their nonsingular terminal sliding-mode law (NTSM) with a "
@@ -926,15 +966,23 @@ def write_report(
                   "judged on many seeds, with a paired statistic, in the sections named *judged on seeds*.", ""]
     else:
         lines += [
-        f"Verdicts: **holds** when every condition of a claim is met, **does not hold** when none is, "
-        f"**partly** otherwise; **not evaluated** when a needed run is missing. One value is smaller than "
-        f"another only when it is smaller by more than {MIN_RELATIVE_DIFFERENCE:.0%}. An absolute value from the "
-        f"paper counts as met within a factor {MAGNITUDE_FACTOR:g} either way, since the paper does not "
-        f"give the robot's dimensions or drive. \"At the start\" means in the first {START_FRACTION:.0%} "
-        f"of the run.",
-        "",
+            f"Verdicts: **holds** when every condition of a claim is met, **does not hold** when none is, "
+            f"**partly** otherwise; **not evaluated** when a needed run is missing. One value is smaller than "
+            f"another only when it is smaller by more than {MIN_RELATIVE_DIFFERENCE:.0%}. An absolute value from "
+            f"the paper counts as met within a factor {MAGNITUDE_FACTOR:g} either way, since the paper does not "
+            f"give the robot's dimensions or drive. \"At the start\" means in the first {START_FRACTION:.0%} "
+            f"of the run.",
+            "",
         ]
+    return lines
 
+
+def _case_sections(cases: Mapping[str, CaseMetrics], figures: Mapping[str, Sequence[Path]], out_dir: Path,
+                   est_all: Sequence[Any], tru_all: Sequence[Any] | None,
+                   judged: Sequence[JudgedColumn] | None) -> list[str]:
+    """A section per case: its metrics table, its figures and, without a judgement on seeds, its single-run
+    verdicts against the paper with the sentences of why."""
+    lines: list[str] = []
     for scenario, case in cases.items():
         lines += [f"## {scenario_title(scenario)}", "", "### Metrics", ""]
         lines += _metrics_table(case) + [""]
@@ -948,10 +996,13 @@ def write_report(
             tru = [r for r in tru_all if r[0].case == scenario] if tru_all is not None else None
             lines += ["### Against the paper", ""] + _claims_table(est, tru) + [""]
             lines += _why_lines(case, tru or est, est if tru else None)
+    return lines
 
-    if judged:
-        lines += _judged_section("The paper's claims judged on seeds" + (" (ideal plant)" if faithful else ""),
-                                 judged, out_dir, figures.get("judged", ()))
+
+def _seed_section(seed_study: Mapping[str, Mapping[str, Sequence[float]]] | None,
+                  figures: Mapping[str, Sequence[Path]], out_dir: Path) -> tuple[list[str], list[str]]:
+    """The seed study's table and figures, and its summary sentences for "what holds"."""
+    lines: list[str] = []
     seed_summary: list[str] = []
     if seed_study:
         table, seed_summary = _seed_lines(seed_study)
@@ -963,32 +1014,4 @@ def write_report(
         if not seed_study:
             lines += ["## Seed study", ""]
         lines += _figure_lines(figures["seed_study"], out_dir)
-
-    if estimator_study:
-        lines += ["## Wheel-speed estimators", ""] + _estimator_lines(estimator_study) + [""]
-    if figures.get("estimators"):
-        if not estimator_study:
-            lines += ["## Wheel-speed estimators", ""]
-        lines += _figure_lines(figures["estimators"], out_dir)
-
-    others = [k for k in figures if k not in cases and k not in ("seed_study", "estimators", "judged")
-              and figures[k]]
-    for key in others:
-        lines += [f"## {key}", ""] + _figure_lines(figures[key], out_dir)
-
-    if cases or faithful is None:
-        heading = "## What holds and what does not" + (" (ideal plant)" if faithful is not None else "")
-        lines += [heading, ""] + (_judged_holds(judged) if judged else _holds_lines(est_all, tru_all))
-        lines += [f"- {s}" for s in seed_summary] + [""]
-    span = None
-    circle_ntsm = [x for x in ((seed_study or {}).get("circle") or {}).get("ntsm", ()) if x is not None]
-    if circle_ntsm:
-        span = (float(min(circle_ntsm)), float(max(circle_ntsm)))
-    for study in studies:
-        lines += _study_lines(study, span)
-    if faithful is not None:
-        lines += _faithful_lines(faithful, out_dir)
-
-    path = out_dir / "report.md"
-    path.write_text("\n".join(lines), encoding="utf-8")
-    return path
+    return lines, seed_summary
