@@ -35,6 +35,7 @@ from ...firmware.references import make_reference
 from ...firmware.rt.app import Interrupted, StopOnSignals, raise_if_signalled
 from ...hal.can.bus import BusSpec
 from ..errors import CliError
+from .processes import end_child
 from .runner import RunResult, note_late_signal, run_case, write_interrupted
 from .sim_node import read_events
 
@@ -130,13 +131,7 @@ class NodeProcess:
     def stop(self, grace_s: float = NODE_STOP_GRACE_S) -> int:
         """SIGTERM, then SIGKILL after ``grace_s``; returns the exit status (negative: the signal that ended it)."""
         try:
-            if self.alive():
-                self.proc.send_signal(signal.SIGTERM)
-                try:
-                    self.proc.wait(grace_s)
-                except subprocess.TimeoutExpired:
-                    self.proc.kill()
-                    self.proc.wait(grace_s)
+            end_child(self.proc, signal.SIGTERM, grace_s)
             return int(self.proc.returncode if self.proc.returncode is not None else self.proc.wait())
         finally:
             self._log_file.close()

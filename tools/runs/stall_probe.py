@@ -34,6 +34,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
+from .processes import end_child
+
 #: [ms] how far apart a host stall and a FAULT may be and still be called coincident.
 COINCIDENCE_WINDOW_MS = 10.0
 #: How many of the largest stalls the summary lists.
@@ -102,13 +104,7 @@ class StallProbe:
         if self.proc is None:
             return {"available": False, "why": self.why_not}
         try:
-            if self.proc.poll() is None:
-                self.proc.send_signal(signal.SIGINT)
-                try:
-                    self.proc.wait(timeout_s)
-                except subprocess.TimeoutExpired:
-                    self.proc.kill()
-                    self.proc.wait(timeout_s)
+            end_child(self.proc, signal.SIGINT, timeout_s)
         finally:
             self._stdout.close()
         res = read_results(self.out_dir)
