@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from mwomr.tools.cli.main import main
@@ -301,3 +302,22 @@ def test_controller_names_are_case_insensitive_as_the_report_writes_them():
         parse_controllers("ntsm,NTSM")
     with pytest.raises(CliError, match="unknown pid"):
         parse_controllers("PID")
+
+
+@pytest.mark.slow  # two closed-loop runs: 6.7 s at a load of 15
+def test_run_telemetry_reads_back_a_run_not_kept_in_memory(tmp_path):
+    """A run too long to keep its rows in memory (RunResult.telemetry None) still plots and writes MCAP: its
+    rows come back from its telemetry files, the same as a run that kept them."""
+    from mwomr.tools.cli.args import run_telemetry
+    from mwomr.tools.runs.config import load_full_config
+    from mwomr.tools.runs.runner import run_case
+
+    cfg = load_full_config(None)
+    kept = run_case(cfg, "circle", "ntsm", seed=3, duration_s=0.3, out_dir=tmp_path / "kept")
+    on_disk = run_case(cfg, "circle", "ntsm", seed=3, duration_s=0.3, out_dir=tmp_path / "disk",
+                       keep_telemetry=False)
+    assert kept.telemetry is not None and on_disk.telemetry is None
+    assert run_telemetry(kept) is kept.telemetry
+    back = run_telemetry(on_disk)
+    assert back.shape == kept.telemetry.shape and back.shape[0] == round(0.3 / float(cfg.loop.period_s))
+    np.testing.assert_allclose(back, kept.telemetry, rtol=1e-12, atol=0.0, equal_nan=True)
