@@ -434,6 +434,27 @@ def write_mcaps(results: Mapping[str, RunResult], out: Path) -> list[Path]:
             for name, r in results.items()]
 
 
+def print_metrics_json(results: Mapping[str, RunResult]) -> None:
+    """``--json``: the metrics on stdout, one run's object alone or ``{controller: metrics}`` for several."""
+    import json
+
+    metrics = {k: r.metrics for k, r in results.items()}
+    print(json.dumps(metrics if len(metrics) > 1 else next(iter(metrics.values())), indent=2))
+
+
+def runs_exit(prog: str, scenario: str, results: Mapping[str, RunResult]) -> int:
+    """A command of closed-loop runs ends: 3 with one line naming each faulted run's reason; else 4 with one line
+    giving each degraded run's fresh share (real time, below safety.min_fresh_fraction); 0 when neither."""
+    from ..runs.summary import degraded_exit, fault_text, faulted
+
+    faults = [fault_text(f"{scenario}/{k}", r.metrics, r.telemetry) for k, r in results.items()
+              if faulted(r.metrics)]
+    if faults:
+        print(f"{prog}: {'; '.join(faults)}", file=sys.stderr)
+        return 3
+    return degraded_exit(prog, results, scenario)
+
+
 def plot_runs(scenario: str, results: Mapping[str, RunResult], out: Path) -> list[Path]:
     """The case's figures (runs.plots.plot_case), every run of ``results`` overlaid; the rows of a run too long to
     keep in memory are read back from its files."""

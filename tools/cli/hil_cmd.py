@@ -4,7 +4,6 @@ stops both, and writes what ``mwomr run`` writes (telemetry.csv, metrics.json, p
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Mapping
@@ -14,11 +13,10 @@ from ...firmware.references import SCENARIOS
 from ..errors import CliError
 from ..runs.config import load_host_config, require_module
 from ..runs.feasibility import add_infeasible_arg, preflight_for_command
-from ..runs.summary import degraded_exit
 from .args import (add_bus_args, add_config_args, add_controller_arg, add_duration_arg, add_localization_arg,
                    add_mcap_arg, add_mode_arg, add_output_args, add_plant_arg, add_seed_arg, check_duration,
-                   check_out_dir, parse_controllers, plot_runs, recording_interruptions,
-                   run_guarded, write_mcaps)
+                   check_out_dir, parse_controllers, plot_runs, print_metrics_json, recording_interruptions,
+                   run_guarded, runs_exit, write_mcaps)
 
 if TYPE_CHECKING:
     from ...firmware.config import Config
@@ -78,19 +76,14 @@ def _preflight_and_run(args: argparse.Namespace, guard: Any, controllers: list[s
     if args.mcap:
         write_mcaps(results, out)
     figures = [] if args.no_plots else plot_runs(args.scenario, results, out)
-    from ..runs.summary import fault_text, faulted
-
-    faults = [fault_text(f"{args.scenario}/{k}", r.metrics, r.telemetry) for k, r in results.items()
-              if faulted(r.metrics)]
     if args.json:
-        metrics = {k: r.metrics for k, r in results.items()}
-        print(json.dumps(metrics if len(metrics) > 1 else next(iter(metrics.values())), indent=2))
-        return _fault_exit(faults, results, args.scenario)
+        print_metrics_json(results)
+        return runs_exit("mwomr hil", args.scenario, results)
     _print_summary(args, cfg, results)
     print(f"wrote {out}/ (per controller: telemetry.csv{', telemetry.mcap' if args.mcap else ''}, metrics.json,"
           " frames.log, and node.log where a node"
           f" process ran; {len(figures)} figures)", file=sys.stderr)
-    return _fault_exit(faults, results, args.scenario)
+    return runs_exit("mwomr hil", args.scenario, results)
 
 
 def _checked_inputs(args: argparse.Namespace) -> tuple[Config, float]:
@@ -199,15 +192,6 @@ def _print_summary(args: argparse.Namespace, cfg: Config, results: Mapping[str, 
             from ..runs.stall_probe import summary_line
 
             print(summary_line(m["stall_probe"], m["stall_probe"].get("loop_max_lateness_us")))
-
-
-def _fault_exit(faults: list[str], results: Mapping[str, RunResult], scenario: str) -> int:
-    """Exit status 3 with one line naming each faulted run's reason; else 4 with one line giving each degraded
-    run's fresh share (real time, below safety.min_fresh_fraction); 0 when neither."""
-    if faults:
-        print(f"mwomr hil: {'; '.join(faults)}", file=sys.stderr)
-        return 3
-    return degraded_exit("mwomr hil", results, scenario)
 
 
 def _us(v: float | None) -> str:

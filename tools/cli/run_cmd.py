@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -14,11 +13,10 @@ from ...hal import BACKENDS
 from ..errors import CliError
 from ..runs.config import load_host_config, require_module
 from ..runs.feasibility import add_infeasible_arg, preflight_for_command
-from ..runs.summary import degraded_exit
 from .args import (DeprecatedAlias, add_config_args, add_controller_arg, add_duration_arg, add_localization_arg,
                    add_mcap_arg, add_mode_arg, add_output_args, add_plant_arg, add_seed_arg, check_duration, check_hal,
-                   check_out_dir, parse_controllers, plot_runs, recording_interruptions,
-                   run_guarded, write_mcaps)
+                   check_out_dir, parse_controllers, plot_runs, print_metrics_json,
+                   recording_interruptions, run_guarded, runs_exit, write_mcaps)
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -69,7 +67,7 @@ def _preflight_and_run(args: argparse.Namespace, guard: Any, controllers: list[s
     from ...firmware.references import make_reference
     from ..runs.progress import Progress
     from ..runs.runner import run_case
-    from ..runs.summary import fault_text, faulted, summary_lines
+    from ..runs.summary import summary_lines
 
     cfg = load_host_config(args.config, args.plant, args.localization)
     period = float(cfg.loop.period_s)
@@ -106,18 +104,12 @@ def _preflight_and_run(args: argparse.Namespace, guard: Any, controllers: list[s
     figures = []
     if plots:
         figures = plot_runs(args.scenario, results, out)
-    metrics = {k: r.metrics for k, r in results.items()}
     if args.json:
-        print(json.dumps(metrics if len(metrics) > 1 else next(iter(metrics.values())), indent=2))
+        print_metrics_json(results)
     else:
-        for k, m in metrics.items():
-            print("\n".join(summary_lines(f"{args.scenario}/{k}", m)))
+        for k, r in results.items():
+            print("\n".join(summary_lines(f"{args.scenario}/{k}", r.metrics)))
         print(f"wrote {out}/ (telemetry.csv{', telemetry.mcap' if args.mcap else ''} and metrics.json per"
               f" controller; {len(figures)} figures)",
               file=sys.stderr)
-    faults = [fault_text(f"{args.scenario}/{k}", r.metrics, r.telemetry) for k, r in results.items()
-              if faulted(r.metrics)]
-    if faults:
-        print(f"mwomr run: {'; '.join(faults)}", file=sys.stderr)
-        return 3
-    return degraded_exit("mwomr run", results, args.scenario)
+    return runs_exit("mwomr run", args.scenario, results)
