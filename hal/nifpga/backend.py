@@ -209,6 +209,15 @@ class NiFpgaHal(Hal):
             raise
 
     def _setup(self, s: NiFpgaSettings) -> None:
+        """Bring the board to a known state, in the order the hardware needs, then bind the cycle's accessors."""
+        regs = self._registers_checked(s)
+        banks = self._setup_directions(s, regs)
+        self._setup_channels(s, regs)
+        self._bind_cycle(s, regs, banks)
+
+    def _registers_checked(self, s: NiFpgaSettings) -> dict[str, Any]:
+        """Every register the backend uses, by its standard name; zero every reachable duty before reporting a
+        missing register or a wrong data type (ConfigError)."""
         regs: dict[str, Any] = {}
         missing: list[str] = []
         for std in s.origin:
@@ -233,8 +242,10 @@ class NiFpgaHal(Hal):
             if dtype is not None and str(dtype) != expected_dtype(std):
                 raise ConfigError(s.origin[std], s.actual(std), f"register {s.actual(std)!r} is {dtype} in the "
                                                                 f"bitfile, expected {expected_dtype(std)}")
+        return regs
 
-        # Direction bits: outputs, driven low. Only our bits of each bank are touched.
+    def _setup_directions(self, s: NiFpgaSettings, regs: dict[str, Any]) -> list[str]:
+        """Direction bits: outputs, driven low; only our bits of each bank are touched. Returns the banks used."""
         banks = sorted({c.dio for c in s.wheels})
         masks = {b: 0 for b in banks}
         for c in s.wheels:
@@ -253,6 +264,11 @@ class NiFpgaHal(Hal):
             self._dio_bit[i] = 1 << c.dio_bit
             self._enc_inv[i] = s.encoder_inverted[i]
             self._mot_inv[i] = s.motor_inverted[i]
+        return banks
+
+    @staticmethod
+    def _setup_channels(s: NiFpgaSettings, regs: dict[str, Any]) -> None:
+        """Encoders zeroed and decoding, PWM configured but off, then the pins routed to them and PWM clocked."""
         # Encoders: counter to zero, then x4 quadrature decoding.
         for c in s.wheels:
             regs[c.encoder + "CNFG"].write(_ENC_RESET)
@@ -273,6 +289,8 @@ class NiFpgaHal(Hal):
         for c in s.wheels:
             regs[c.pwm + "CS"].write(s.pwm_cs)
 
+    def _bind_cycle(self, s: NiFpgaSettings, regs: dict[str, Any], banks: list[str]) -> None:
+        """The cycle's accessors and timing constants, and the timer IRQ in irq mode."""
         # The cycle's accessors: prebound ctypes functions where the package allows it (fastpath.py), else the
         # package's own bound methods. Set-up above always goes through the package.
         self.fast = bind(self._module_used, self._session, s.bitfile) if s.hot_path == "ctypes" else None
