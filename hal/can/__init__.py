@@ -5,7 +5,8 @@
 * :mod:`.bus`: which bus, and how to open it (:class:`BusSpec`);
 * :mod:`.hook`: the fault-injection seam between the bus and the codec (:class:`FrameHook`);
 * :mod:`.recorder`: the preallocated frame log (:class:`FrameRecorder`);
-* :mod:`.backend`: :class:`CanHal`.
+* :mod:`.backend`: :class:`CanHal`, one class per job stacked (:mod:`.link`, :mod:`.classic_path`,
+  :mod:`.secured_path`, :mod:`.startup`).
 
 python-can itself is imported only where a bus or a message is made, so importing this package needs nothing
 beyond the standard library.
