@@ -79,13 +79,17 @@ def frame_quantised_loopback(cfg: Any, clock: Any, **kwargs: Any) -> Any:
     plain loopback run it differs by what the frame's resolution costs. A ``hal_factory`` for
     ``tools/runs/runner.py:run_case``; ``kwargs`` go to the loopback HAL (``world=``)."""
     from ..hal import make_hal
+    from ..hal.loopback import LoopbackHal
+    from .world import World
     from ..hal.can.protocol.beacon import BeaconRx, unpack_fix
 
     hal = make_hal("loopback", cfg, clock, **kwargs)
+    assert isinstance(hal, LoopbackHal)  # make_hal's "loopback"
     src = hal._world_fix
     if src is None:
         return hal
     world = hal.world
+    assert isinstance(world, World)  # the loopback HAL's world here is always host_sim's (make_world)
     period_s = float(world.plant.period_s)
     tx, rx, buf = beacon_tx(), BeaconRx(), bytearray(BEACON_DLC)
 

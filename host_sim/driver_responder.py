@@ -4,7 +4,7 @@ invalid-MAC budget (FAULT with AUTH_FAILURES past it) and the epoch file."""
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..hal.can.protocol import DriverFault, command_body
 from .driver_logic import NodeLogic
@@ -14,11 +14,14 @@ from .driver_state import SEC_BAD_MAC as _SEC_BAD_MAC
 from .driver_state import SEC_OK as _SEC_OK
 from .driver_state import DriverNode
 
+if TYPE_CHECKING:
+    from ..hal.can.secoc.endpoints import NodeSecurity
+
 
 class SecocResponder(NodeLogic):
     """SecOC for :class:`~.driver_node.DriverNodes` (see :mod:`.driver_state` for how the jobs stack)."""
 
-    def _security(self, n: int) -> Any:
+    def _security(self, n: int) -> NodeSecurity:
         from ..hal.can.secoc.endpoints import NodeSecurity
 
         return NodeSecurity(self.cfg.can, n)
@@ -26,6 +29,7 @@ class SecocResponder(NodeLogic):
     def _check_secured(self, node: DriverNode, data: Any) -> int:
         """A secured command (SecOC): freshness and MAC first; only an OK frame's payload is decoded."""
         sec = node.sec
+        assert sec is not None  # only called with can.secoc on
         r = int(sec.cmd_rx.check(data, self.clock()))
         if r == _SEC_OK:
             command_body(data, node.rx.command)
@@ -38,7 +42,9 @@ class SecocResponder(NodeLogic):
 
     def _auth_failed(self, node: DriverNode) -> None:
         """A MAC failure under this node's key: past the invalid-MAC budget the node latches FAULT (AUTH_FAILURES)."""
-        if node.sec.budget.tripped and node.state != _FAULT:
+        sec = node.sec
+        assert sec is not None  # only called with can.secoc on
+        if sec.budget.tripped and node.state != _FAULT:
             self._set_state(node, _FAULT, int(DriverFault.AUTH_FAILURES))
             self._persist(node)  # the lifetime count survives a crash after the trip
             self._send_status(node)
@@ -47,14 +53,17 @@ class SecocResponder(NodeLogic):
         """The node's SecOC counters to its epoch file; a failure is counted, never raised into the node."""
         from ..hal.can.secoc.endpoints import SecocSetupError
 
+        sec = node.sec
+        assert sec is not None  # only called with can.secoc on
         try:
-            node.sec.persist()
+            sec.persist()
         except SecocSetupError as exc:
             self._bus_error(exc)
 
     def _sync_frame(self, node: DriverNode, aid: int, data: Any) -> None:
         """SyncRequest (0x180+n): answer with a SyncResponse; SyncConfirm (0x1A0+n): the command stream synced."""
         sec = node.sec
+        assert sec is not None  # only called with can.secoc on
         now = self.clock()
         if aid & 0xF0 == 0x80:
             r, resp = sec.responder.on_request(data, now, node.state)
@@ -73,6 +82,7 @@ class SecocResponder(NodeLogic):
         from ..hal.can.secoc.secured import SecResult
 
         sec = node.sec
+        assert sec is not None  # only called with can.secoc on
         resp = sec.responder
         return {
             "epoch": sec.epoch,

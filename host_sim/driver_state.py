@@ -15,7 +15,7 @@
 
 from __future__ import annotations
 
-from typing import Any, Callable, MutableSequence
+from typing import TYPE_CHECKING, Any, Callable, MutableSequence
 
 from ..firmware.config import Config
 from ..firmware.fpga.personality import FpgaPersonality
@@ -38,6 +38,10 @@ from ..hal.can.protocol import (
 )
 from .world import PlantModel, World
 
+if TYPE_CHECKING:
+    from ..hal.can.secoc.endpoints import NodeSecurity
+    from .can_beacon import CanBeaconNode
+
 OK = int(Result.OK)
 BAD_COUNTER = int(Result.BAD_COUNTER)
 ENABLE = int(CommandMode.ENABLE)
@@ -58,7 +62,8 @@ class DriverNode:
         "clear_refused", "resync_candidate", "resyncs", "sec", "resp_msg",
     )
 
-    def __init__(self, index: int, duties: MutableSequence[float], max_delta: int, sec: Any = None) -> None:
+    def __init__(self, index: int, duties: MutableSequence[float], max_delta: int,
+                 sec: NodeSecurity | None = None) -> None:
         import can
 
         self.index = index
@@ -130,11 +135,11 @@ class NodesState:
     _wheels: tuple[WheelChannels, ...]  # the FPGA's wheel channels
     cmd_duties: list[float]  # last accepted command duties, by wheel (written by the NodeRx objects)
     secoc: bool
-    _sec: tuple[Any, ...]  # NodeSecurity per node (hal/can/secoc/endpoints.py), or None
+    _sec: tuple[NodeSecurity | None, ...]  # per node (hal/can/secoc/endpoints.py); None without can.secoc
     nodes: tuple[DriverNode, ...]
     _counts: list[int]
     _pwm_top: int  # PWMx_nMAX
-    beacon: Any  # host_sim/can_beacon.py's CanBeaconNode, or None
+    beacon: CanBeaconNode | None  # the world's fixes on the bus (host_sim/can_beacon.py)
     periods: int  # plant periods simulated
     overruns: int
     frames_received: int

@@ -96,12 +96,17 @@ class ErrorStatus(Status, RuntimeError):
     """A negative status: raised."""
 
 
-def _error_class(code: int, code_string: str) -> type[ErrorStatus]:
-    def __init__(self: ErrorStatus, function_name: str, argument_names: Sequence[str],
-                 function_args: Sequence[Any]) -> None:
-        ErrorStatus.__init__(self, code, code_string, function_name, argument_names, function_args)
+class CodedError(ErrorStatus):
+    """One status code's error class, raised with the call's name and arguments (the code is the class's)."""
 
-    return type(code_string + "Error", (ErrorStatus,), {"__init__": __init__, "CODE": code})
+    CODE_STRING = ""
+
+    def __init__(self, function_name: str, argument_names: Sequence[str], function_args: Sequence[Any]) -> None:
+        ErrorStatus.__init__(self, self.CODE, self.CODE_STRING, function_name, argument_names, function_args)
+
+
+def _error_class(code: int, code_string: str) -> type[CodedError]:
+    return type(code_string + "Error", (CodedError,), {"CODE": code, "CODE_STRING": code_string})
 
 
 # The codes the fake can produce, with the real values.
@@ -249,7 +254,7 @@ class FakeMyRio:
         self.bitfile_open: str | None = None
         self.resets = 0
         self._acc_us = 0.0
-        self._faults: dict[str, tuple[type[ErrorStatus], str]] = {}
+        self._faults: dict[str, tuple[type[CodedError], str]] = {}
 
     @classmethod
     def from_config(cls, cfg: Config, seed: int = 0, start_pose: Sequence[float] = (0.0, 0.0, 0.0),
@@ -273,14 +278,14 @@ class FakeMyRio:
         else:
             self.extra[name] = value
 
-    def inject_error(self, register: str, error: type[ErrorStatus] = HardwareFaultError, op: str = "both") -> None:
+    def inject_error(self, register: str, error: type[CodedError] = HardwareFaultError, op: str = "both") -> None:
         """From now on, ``op`` (``"read"``, ``"write"`` or ``"both"``) on ``register`` raises ``error``."""
         self._faults[register] = (error, op)
 
     def clear_errors(self) -> None:
         self._faults.clear()
 
-    def _fault(self, register: str, op: str) -> type[ErrorStatus] | None:
+    def _fault(self, register: str, op: str) -> type[CodedError] | None:
         f = self._faults.get(register)
         if f is not None and f[1] in (op, "both"):
             return f[0]
@@ -489,7 +494,8 @@ class FakeSession:
     def _ordinals(irqs: Any) -> list[int]:
         for o in irqs:  # a bare int is a TypeError here, as in the real acknowledge_irqs
             assert 0 <= o <= 31, "Valid IRQs are 0-31: %d is invalid" % o
-        return irqs
+        ordinals: list[int] = irqs
+        return ordinals
 
     def wait_on_irqs(self, irqs: Any, timeout_ms: int) -> Any:
         """Block (in FPGA time) until the timer asserts one of ``irqs`` or ``timeout_ms`` passes."""

@@ -177,7 +177,7 @@ class BusFaultHook(FrameHook):
         self._burst_left = {"rx": 0, "tx": 0}
         self._held: dict[str, list[_Held]] = {"rx": [], "tx": []}
         self._release_next: dict[str, list[Any]] = {"rx": [], "tx": []}
-        self._history: dict[int, deque] = {}
+        self._history: dict[int, deque[Any]] = {}  # the last replay_age frames per ID (python-can messages)
         self._rx_on = spec.direction in ("rx", "both")
         self._tx_on = spec.direction in ("tx", "both")
 

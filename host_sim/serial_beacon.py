@@ -139,9 +139,11 @@ class SerialBeaconLink:
         import fcntl
         import termios
 
+        fd = self.sync_fd
+        assert fd is not None  # only called with a sync_fd
         deadline = time.monotonic() + HANDOVER_TIMEOUT_S
         while True:
-            fcntl.ioctl(self.sync_fd, termios.FIONREAD, self._count)
+            fcntl.ioctl(fd, termios.FIONREAD, self._count)
             if int.from_bytes(self._count, sys.byteorder) >= n:
                 return
             if time.monotonic() > deadline:

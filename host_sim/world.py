@@ -163,7 +163,8 @@ def plant_class(model: str) -> type:
         module, cls = PLANT_MODELS[model]
     except KeyError:
         raise ConfigError("plant.model", model, "known models: " + ", ".join(sorted(PLANT_MODELS))) from None
-    return getattr(importlib.import_module(f"{__package__}.{module}"), cls)
+    plant_cls: type = getattr(importlib.import_module(f"{__package__}.{module}"), cls)
+    return plant_cls
 
 
 def check_world_config(cfg: Config) -> None:

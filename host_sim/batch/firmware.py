@@ -61,7 +61,10 @@ class FaultLatch:
         new = mask & ~self.faulted
         if new.any():
             self.reason[new] = int(why)
-            self.tick[new] = tick if np.ndim(tick) == 0 else tick[new]
+            if isinstance(tick, np.ndarray) and np.ndim(tick) != 0:
+                self.tick[new] = tick[new]
+            else:
+                self.tick[new] = tick
             self.faulted |= new
             self.any = True
 
@@ -187,8 +190,10 @@ class BatchFirmware:
             if self.win_filled < self.window:
                 self.win_filled += 1
             span = self.win_filled
-            self.win_hist[self.win_i] = counts
-            speed = (counts - self.win_hist[(self.win_i - span) % n1]) * (kc / (span * T))
+            hist = self.win_hist
+            assert hist is not None  # built for the window method
+            hist[self.win_i] = counts
+            speed = (counts - hist[(self.win_i - span) % n1]) * (kc / (span * T))
         if held is not None and held.any():
             self._hold_and_reseed(held, counts, prev)
             speed = np.where(held, prev, speed)
@@ -254,7 +259,8 @@ class BatchFirmware:
         self.frozen = frozen  # the telemetry's POSE_FROZEN flag
         if frozen is not None:
             held = (pose.copy(), self.sin0, self.cos0)
-        dr_c, dr_k = self.dr_c, self.dr_k
+        dr_c: float | np.ndarray = self.dr_c
+        dr_k: float | np.ndarray = self.dr_k
         if missed is not None and missed.any():
             dr_c, dr_k = self._dead_reckon_constants(missed)
         u0, u1, u2, u3 = self.prev_speed

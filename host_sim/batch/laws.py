@@ -31,7 +31,7 @@ import math
 from dataclasses import dataclass
 from itertools import repeat
 from math import tau as TAU  # 2 pi, the one definition (the standard library's)
-from typing import Any, Callable, Mapping, Sequence, Union
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence, Union, overload
 
 import numpy as np
 
@@ -82,13 +82,22 @@ class Transcendentals:
     def pow(self, x: np.ndarray, a: Scalar) -> np.ndarray:
         """x ** a for x >= 0 (the laws take powers of magnitudes only)."""
         if not self.exact:
-            return np.power(x, a)
+            powered: np.ndarray = np.power(x, a)
+            return powered
         xs = np.ravel(x).tolist()
         exps = np.ravel(np.broadcast_to(a, np.shape(x))).tolist() if isinstance(a, np.ndarray) else repeat(a)
         return np.fromiter(map(pow, xs, exps), dtype=float, count=len(xs)).reshape(np.shape(x))
 
 
-def ieee_remainder(x: np.ndarray | float, y: float) -> np.ndarray:
+@overload
+def ieee_remainder(x: np.ndarray, y: float) -> np.ndarray: ...
+
+
+@overload
+def ieee_remainder(x: float, y: float) -> float: ...
+
+
+def ieee_remainder(x: np.ndarray | float, y: float) -> np.ndarray | float:
     """``math.remainder(x, y)`` element-wise, bit for bit, for finite x and y > 0 (NaN for non-finite x).
 
     CPython's algorithm: m = fmod(|x|, y), c = y - m; r = m if m < c, -c if m > c, and on the tie the even
@@ -143,6 +152,11 @@ class GroupGains:
 
     def names(self) -> list[str]:
         return [k for k in self.__dict__ if k != "law"]
+
+    if TYPE_CHECKING:
+        # For the checker only: the gains are data, one attribute per slot of the firmware's gain class, set in
+        # __init__ (a real __getattr__ would cost every read; the type is what each value is: a float or (n,)).
+        def __getattr__(self, name: str) -> Scalar: ...
 
 
 def group_gains(law: str, cfgs: Sequence[Config]) -> GroupGains:
@@ -262,7 +276,7 @@ def ntsm_axis_terms(out: LawOut, ref: Sequence[Scalar], g: GroupGains, ops: Tran
     e, ed = out.e, out.ed
     ad = np.abs(ed)
     np.add(e, g.lam_v * np.copysign(ops.pow(ad, g.pq), ed), out=out.s)
-    a = g.c4J0_r * (_ref3(ref, 6) - g.k_v * np.copysign(ops.pow(ad, g.two_minus_pq), ed))
+    a: np.ndarray = g.c4J0_r * (_ref3(ref, 6) - g.k_v * np.copysign(ops.pow(ad, g.two_minus_pq), ed))
     a -= g.B_v * _sign(out.s)
     return a
 
@@ -283,7 +297,7 @@ def ntsm_smooth_axis_terms(out: LawOut, ref: Sequence[Scalar], g: GroupGains, op
     e, ed = out.e, out.ed
     ad = np.abs(ed)
     np.add(e, g.lam_v * np.copysign(ops.pow(ad, g.pq), ed), out=out.s)
-    a = g.c4J0_r * (_ref3(ref, 6) - g.k_v * np.copysign(ops.pow(ad, g.two_minus_pq), ed))
+    a: np.ndarray = g.c4J0_r * (_ref3(ref, 6) - g.k_v * np.copysign(ops.pow(ad, g.two_minus_pq), ed))
     # The scalar law's `a if a > sig else sig` (a NaN e_dot takes the floor).
     sig = g.sig_v
     y = out.s / (g.cphi_v * ops.pow(np.where(ad > sig, ad, sig), g.pq_minus_1))

@@ -101,6 +101,7 @@ class Metrics:
         # Robots whose loop time runs ahead of the cycle count: their own last half and span.
         self.k_half_each: np.ndarray | None = None
         if final_ahead is not None and steps and np.any(final_ahead > 0):
+            assert ahead_from is not None  # given with final_ahead (BatchSim.run)
             k_half_each = np.full(n, self.k_half, dtype=np.int64)
             ks = np.arange(steps)
             for i in np.flatnonzero(final_ahead > 0).tolist():

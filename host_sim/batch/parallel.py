@@ -50,7 +50,8 @@ def process_context() -> Any:
     import sys
     import threading
 
-    if sys.platform.startswith("linux"):
+    on_linux: bool = sys.platform.startswith("linux")  # a variable: the checker would drop the other branch
+    if on_linux:
         return mp.get_context("fork" if threading.active_count() == 1 else "forkserver")
     return mp.get_context("spawn")
 

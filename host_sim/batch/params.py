@@ -68,7 +68,10 @@ class RobotParams:
         seeds = list(range(n)) if seeds is None else list(seeds)
         pl = cfg.plant
         start = make_reference(scenario, cfg).start_pose
-        full = lambda v: np.full(n, float(v))  # noqa: E731
+
+        def full(v: float) -> np.ndarray:
+            return np.full(n, float(v))
+
         return cls(law=np.array(list(laws), dtype=object), seed=np.array(seeds), inertia_scale=full(pl.inertia_scale),
                    friction_scale=full(pl.friction_scale), drive_gain_scale=full(pl.drive_gain_scale),
                    disturbance_fraction=full(pl.disturbance_fraction), start_pose=np.tile(start, (n, 1)),

@@ -197,7 +197,8 @@ def pwm_seen(duties: np.ndarray, pwm_period: float) -> np.ndarray:
     dh = clip(duties, -1.0, 1.0)
     neg = dh < 0.0
     q = np.floor(np.abs(dh) * pwm_period + 0.5) / pwm_period
-    return np.where(neg, -q, q)
+    seen: np.ndarray = np.where(neg, -q, q)
+    return seen
 
 
 def plant_times(periods: int, period_s: float) -> np.ndarray:

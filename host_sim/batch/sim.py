@@ -15,7 +15,7 @@ from ...firmware.fpga.registers import pwm_settings
 from ...firmware.references import CircleReference, make_reference
 from ...firmware.rt.telemetry import N_COLS
 from .firmware import BatchFirmware
-from .laws import BATCH_LAWS, SHARED_GAINS, Transcendentals, group_gains
+from .laws import BATCH_LAWS, SHARED_GAINS, Scalar, Transcendentals, group_gains
 from .metrics import BatchResult, Metrics, record_row
 from .params import BatchFaults, RobotParams
 from .plant import PlantConstants, PlantState, plant_step, plant_times, pwm_seen
@@ -112,7 +112,7 @@ class BatchSim:
         """(law, slice, gains) per law, the gains built by the firmware's own classes per distinct lambda, p/q."""
         n = len(R)
         groups: list[tuple[str, slice, Any]] = []
-        cfg_cache: dict[tuple, Config] = {}
+        cfg_cache: dict[tuple[Any, ...], Config] = {}
         laws_sorted = [str(x) for x in R.law]
         j = 0
         while j < n:
@@ -141,24 +141,24 @@ class BatchSim:
         return groups
 
     # -- reference --------------------------------------------------------------------------------------------
-    def _reference(self, t: float, buf: list) -> list:
+    def _reference(self, t: float, buf: list[float]) -> Sequence[Scalar]:
         """[Q_r, Q_r_dot, Q_r_ddot] at t: Python floats shared by all robots, or arrays where they differ."""
         ref = self.reference
         if self._planned and isinstance(ref, CircleReference) and t < ref.t_approach:
             # The planned approach starts from each robot's own start: the firmware's own segment, per robot.
-            out: list = [0.0] * 9
+            out: list[Scalar] = [0.0] * 9
             ref.approach_segment(t, self._R.start_pose[:, 0], self._R.start_pose[:, 1], out)
             return out
         ref.evaluate(t, buf)
         return buf
 
-    def _reference_ahead(self, k: int, ahead: np.ndarray) -> list:
+    def _reference_ahead(self, k: int, ahead: np.ndarray) -> Sequence[Scalar]:
         """The reference of each robot at its own loop time (k + ahead) T, where robots that missed periods run
         ahead of the cycle count: one evaluation per distinct time, combined per robot."""
         T = self.T
         n = self.n
         parts = [(int(a), ahead == a, self._reference((k + int(a)) * T, [0.0] * 9)) for a in np.unique(ahead)]
-        out: list = []
+        out: list[Scalar] = []
         for j in range(9):
             vals = [p[2][j] for p in parts]
             if all(not isinstance(v, np.ndarray) for v in vals) and all(v == vals[0] for v in vals):
@@ -186,7 +186,9 @@ class BatchSim:
         R = self._R
 
         # Faults: the cycle after which each robot stalls and for how long; the stuck wheels.
-        stall_after = stall_len = stick_wheel = stick_from = None
+        stall_after: np.ndarray | None = None
+        stall_len = np.zeros(n, dtype=np.int64)  # [periods] read only where stall_after is set
+        stick: tuple[np.ndarray, np.ndarray] | None = None  # (the stuck wheel, from which cycle) per robot
         extra = 0
         if self.faults is not None:
             f = self.faults
@@ -194,7 +196,7 @@ class BatchSim:
             stall_len = np.where(stall_after >= 0, f.stall_periods, 0)
             extra = int(stall_len.max(initial=0))
             if np.any(f.stick_wheel >= 0):
-                stick_wheel, stick_from = f.stick_wheel, f.stick_from_cycle()
+                stick = (f.stick_wheel, f.stick_from_cycle())
         # Each robot's loop time runs ahead of its cycle count by the periods it missed (a stall after the last
         # cycle never shows).
         ahead = np.zeros(n, dtype=np.int64)
@@ -216,12 +218,12 @@ class BatchSim:
         t0_wall = time.perf_counter()
 
         for k in range(steps):
-            moved = ahead.any()
+            moved = bool(ahead.any())
             tick: int | np.ndarray = k + ahead if moved else k
             # ---- read (Plant.encoder_counts; FaultyLoopbackHal's stuck wheel) --------------------------------
             counts = np.floor(state.theta * self.kcpr)
-            if stick_wheel is not None:
-                self._stick(counts, k, stick_wheel, stick_from, frozen)
+            if stick is not None:
+                self._stick(counts, k, stick[0], stick[1], frozen)
             # ---- ControlLoop.update: estimate, dead-reckon, reference, law, saturate ------------------------
             fw.estimate(counts, tick, missed)
             fw.dead_reckon(missed)

@@ -85,7 +85,7 @@ class MersenneTwister:
     def random(self, count: int) -> np.ndarray:
         """The next ``count`` values of ``random.random()`` of every stream, shape (count, U)."""
         y = self.raw(2 * count).reshape(count, 2, -1)
-        a = (y[:, 0] >> np.uint32(5)).astype(float)
+        a: np.ndarray = (y[:, 0] >> np.uint32(5)).astype(float)
         b = (y[:, 1] >> np.uint32(6)).astype(float)
         a *= 67108864.0
         a += b
@@ -123,6 +123,7 @@ class DisturbanceStreams:
         self.u_b = u_b
         self.phase = np.array(phase).T.copy()  # (4, U)
         self.noise = np.array(noise0).T.copy()  # (4, U)
+        assert pos is not None, "DisturbanceStreams: no seeds"
         self.mt = MersenneTwister(np.array(words, dtype=np.uint32), int(pos))
 
     def chunk(self, k: int) -> np.ndarray:
@@ -206,7 +207,8 @@ class Disturbance:
         if self.sidx is not None:
             th_n = th_n[:, :, self.sidx]
             sin_d = sin_d[:, :, self.sidx]
-        return self.d_smooth * sin_d + self.d_noise * th_n
+        d: np.ndarray = self.d_smooth * sin_d + self.d_noise * th_n
+        return d
 
     def _cover(self, j_min: int, j_max: int) -> None:
         """Keep periods ``j_min`` .. ``j_max`` (inclusive) in ``rows``."""
@@ -230,9 +232,11 @@ class Disturbance:
         """The disturbance (4, n) of plant period ``j``; robots ``ahead_idx`` are at period ``j + ahead`` instead."""
         if ahead_idx is None or len(ahead_idx) == 0:
             self._cover(j, j)
-            return self.rows[j - self.j0]
+            here: np.ndarray = self.rows[j - self.j0]
+            return here
+        assert ahead is not None  # given with ahead_idx
         jj = j + ahead
         self._cover(j, int(jj.max()))
-        d = self.rows[j - self.j0].copy()
+        d: np.ndarray = self.rows[j - self.j0].copy()
         d[:, ahead_idx] = self.rows[jj - self.j0, :, ahead_idx].T
         return d
