@@ -148,20 +148,17 @@ _CTYPES = {DataType.Bool: ctypes.c_uint8, DataType.U8: ctypes.c_uint8, DataType.
 def _register_table() -> dict[str, tuple[DataType, bool]]:
     """name -> (data type, host-writable). Indicators (counters, status, inputs) are the FPGA's to write."""
     t: dict[str, tuple[DataType, bool]] = {}
-    for e in ENCODERS:
-        t[e + "CNFG"] = (DataType.U8, True)
-        t[e + "STAT"] = (DataType.U8, False)
-        t[e + "CNTR"] = (DataType.U32, False)
-    for p in PWM_CHANNELS:
-        t[p + "CNFG"] = (DataType.U8, True)
-        t[p + "CS"] = (DataType.U8, True)
-        t[p + "MAX"] = (DataType.U16, True)
-        t[p + "CMP"] = (DataType.U16, True)
-        t[p + "CNTR"] = (DataType.U16, False)
-    for d in DIO_BANKS:
-        t[d + "DIR"] = (DataType.U8, True)
-        t[d + "OUT"] = (DataType.U8, True)
-        t[d + "IN"] = (DataType.U8, False)
+    u8, u16, u32 = DataType.U8, DataType.U16, DataType.U32
+    per_channel: tuple[tuple[Sequence[str], tuple[tuple[str, DataType, bool], ...]], ...] = (
+        (ENCODERS, (("CNFG", u8, True), ("STAT", u8, False), ("CNTR", u32, False))),
+        (PWM_CHANNELS, (("CNFG", u8, True), ("CS", u8, True), ("MAX", u16, True), ("CMP", u16, True),
+                        ("CNTR", u16, False))),
+        (DIO_BANKS, (("DIR", u8, True), ("OUT", u8, True), ("IN", u8, False))),
+    )
+    for channels, registers in per_channel:
+        for ch in channels:
+            for suffix, dtype, writable in registers:
+                t[ch + suffix] = (dtype, writable)
     for s in SYSSELECT_REGISTERS:
         t[s] = (DataType.U8, True)
     t["IRQTIMERREAD"] = (DataType.U32, False)
