@@ -96,12 +96,17 @@ class ErrorStatus(Status, RuntimeError):
     """A negative status: raised."""
 
 
-def _error_class(code: int, code_string: str) -> type[ErrorStatus]:
-    def __init__(self: ErrorStatus, function_name: str, argument_names: Sequence[str],
-                 function_args: Sequence[Any]) -> None:
-        ErrorStatus.__init__(self, code, code_string, function_name, argument_names, function_args)
+class CodedError(ErrorStatus):
+    """One status code's error class, raised with the call's name and arguments (the code is the class's)."""
 
-    return type(code_string + "Error", (ErrorStatus,), {"__init__": __init__, "CODE": code})
+    CODE_STRING = ""
+
+    def __init__(self, function_name: str, argument_names: Sequence[str], function_args: Sequence[Any]) -> None:
+        ErrorStatus.__init__(self, self.CODE, self.CODE_STRING, function_name, argument_names, function_args)
+
+
+def _error_class(code: int, code_string: str) -> type[CodedError]:
+    return type(code_string + "Error", (CodedError,), {"CODE": code, "CODE_STRING": code_string})
 
 
 # The codes the fake can produce, with the real values.
@@ -143,20 +148,17 @@ _CTYPES = {DataType.Bool: ctypes.c_uint8, DataType.U8: ctypes.c_uint8, DataType.
 def _register_table() -> dict[str, tuple[DataType, bool]]:
     """name -> (data type, host-writable). Indicators (counters, status, inputs) are the FPGA's to write."""
     t: dict[str, tuple[DataType, bool]] = {}
-    for e in ENCODERS:
-        t[e + "CNFG"] = (DataType.U8, True)
-        t[e + "STAT"] = (DataType.U8, False)
-        t[e + "CNTR"] = (DataType.U32, False)
-    for p in PWM_CHANNELS:
-        t[p + "CNFG"] = (DataType.U8, True)
-        t[p + "CS"] = (DataType.U8, True)
-        t[p + "MAX"] = (DataType.U16, True)
-        t[p + "CMP"] = (DataType.U16, True)
-        t[p + "CNTR"] = (DataType.U16, False)
-    for d in DIO_BANKS:
-        t[d + "DIR"] = (DataType.U8, True)
-        t[d + "OUT"] = (DataType.U8, True)
-        t[d + "IN"] = (DataType.U8, False)
+    u8, u16, u32 = DataType.U8, DataType.U16, DataType.U32
+    per_channel: tuple[tuple[Sequence[str], tuple[tuple[str, DataType, bool], ...]], ...] = (
+        (ENCODERS, (("CNFG", u8, True), ("STAT", u8, False), ("CNTR", u32, False))),
+        (PWM_CHANNELS, (("CNFG", u8, True), ("CS", u8, True), ("MAX", u16, True), ("CMP", u16, True),
+                        ("CNTR", u16, False))),
+        (DIO_BANKS, (("DIR", u8, True), ("OUT", u8, True), ("IN", u8, False))),
+    )
+    for channels, registers in per_channel:
+        for ch in channels:
+            for suffix, dtype, writable in registers:
+                t[ch + suffix] = (dtype, writable)
     for s in SYSSELECT_REGISTERS:
         t[s] = (DataType.U8, True)
     t["IRQTIMERREAD"] = (DataType.U32, False)
@@ -249,7 +251,7 @@ class FakeMyRio:
         self.bitfile_open: str | None = None
         self.resets = 0
         self._acc_us = 0.0
-        self._faults: dict[str, tuple[type[ErrorStatus], str]] = {}
+        self._faults: dict[str, tuple[type[CodedError], str]] = {}
 
     @classmethod
     def from_config(cls, cfg: Config, seed: int = 0, start_pose: Sequence[float] = (0.0, 0.0, 0.0),
@@ -273,14 +275,14 @@ class FakeMyRio:
         else:
             self.extra[name] = value
 
-    def inject_error(self, register: str, error: type[ErrorStatus] = HardwareFaultError, op: str = "both") -> None:
+    def inject_error(self, register: str, error: type[CodedError] = HardwareFaultError, op: str = "both") -> None:
         """From now on, ``op`` (``"read"``, ``"write"`` or ``"both"``) on ``register`` raises ``error``."""
         self._faults[register] = (error, op)
 
     def clear_errors(self) -> None:
         self._faults.clear()
 
-    def _fault(self, register: str, op: str) -> type[ErrorStatus] | None:
+    def _fault(self, register: str, op: str) -> type[CodedError] | None:
         f = self._faults.get(register)
         if f is not None and f[1] in (op, "both"):
             return f[0]
@@ -489,7 +491,8 @@ class FakeSession:
     def _ordinals(irqs: Any) -> list[int]:
         for o in irqs:  # a bare int is a TypeError here, as in the real acknowledge_irqs
             assert 0 <= o <= 31, "Valid IRQs are 0-31: %d is invalid" % o
-        return irqs
+        ordinals: list[int] = irqs
+        return ordinals
 
     def wait_on_irqs(self, irqs: Any, timeout_ms: int) -> Any:
         """Block (in FPGA time) until the timer asserts one of ``irqs`` or ``timeout_ms`` passes."""
