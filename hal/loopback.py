@@ -33,8 +33,9 @@ class SimWorld(Protocol):
 
     def read_truth(self, out: MutableSequence[float]) -> None: ...
 
-    #: True where the world carries an absolute position sensor (``World.has_beacons``).
-    has_beacons: bool
+    @property
+    def has_beacons(self) -> bool:
+        """True where the world carries an absolute position sensor (``World.has_beacons``, a read-only property)."""
 
     def read_position_fix(self, out: PositionFix) -> bool: ...
 

@@ -87,7 +87,9 @@ def annotation(p: Param) -> str:
     """The Python type of a parameter's values: its declared type, or a Literal of its choices."""
     if p.choices is not None:
         # An int parameter's choices are int literals (a line rate), a string's are string literals.
-        return "Literal[" + ", ".join(repr(c) if isinstance(c, int) else f'"{c}"' for c in p.choices) + "]"
+        # (declared as strings, an int parameter's choices come from the TOML as ints: see them as objects)
+        choices: tuple[object, ...] = p.choices
+        return "Literal[" + ", ".join(repr(c) if isinstance(c, int) else f'"{c}"' for c in choices) + "]"
     if p.auto:  # the string "auto" besides the declared type (firmware/config.py, AUTO)
         return f'{PY_TYPES[p.type]} | Literal["auto"]'
     return PY_TYPES[p.type]

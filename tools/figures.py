@@ -75,10 +75,10 @@ def load_registry(path: Path = REGISTRY, root: Path = ROOT) -> list[Figure]:
     RegistryError
         A missing field, an unknown kind, a repeated id, a page that does not exist.
     """
-    try:
+    if sys.version_info >= (3, 11):
         import tomllib
-    except ModuleNotFoundError:  # Python < 3.11
-        import tomli as tomllib  # type: ignore[no-redef]
+    else:  # Python < 3.11
+        import tomli as tomllib
 
     doc = tomllib.loads(path.read_text(encoding="utf-8"))
     out: list[Figure] = []

@@ -86,8 +86,8 @@ def main(argv: list[str] | None = None) -> int:
             child.send_signal(signal.SIGINT)
             child.wait()
     finally:
-        for s in spinners:
-            s.kill()
+        for spinner in spinners:
+            spinner.kill()
         if out is not None:
             out.close()
     if loads:

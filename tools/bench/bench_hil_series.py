@@ -151,8 +151,10 @@ def kill_firmware(steady_frames: int = 200) -> dict[str, Any]:
             if msg is None or msg.arbitration_id in CMD_IDS:
                 continue
             if rx.decode(msg.arbitration_id, msg.data) != Result.OK:
-                for r in (*rx.feedback, *rx.status):
-                    r.e2e.reset()
+                for fb in rx.feedback:
+                    fb.e2e.reset()
+                for st in rx.status:
+                    st.e2e.reset()
                 continue
             if msg.arbitration_id in FEEDBACK_IDS:
                 n = FEEDBACK_IDS.index(msg.arbitration_id)

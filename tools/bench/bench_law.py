@@ -7,7 +7,7 @@ import time
 from typing import Callable
 
 from ...firmware.config import Config
-from ...firmware.laws import OUT_LEN, make_law
+from ...firmware.laws import OUT_LEN, LawFn, LawGains, make_law
 from .naive_law import naive_ntsm
 
 # A mid-run state of Case 2: off the path, turning, e_dot != 0 on every axis.
@@ -40,19 +40,27 @@ def summarise(times: list[float]) -> dict[str, float]:
     return {"median_us": statistics.median(ts) * 1e6, "p99_us": p99 * 1e6, "max_us": ts[-1] * 1e6, "n": len(ts)}
 
 
+def _bound_law(fn: LawFn, gains: LawGains) -> Callable[[], object]:
+    """One evaluation of a firmware law at the fixed state, into its own output buffer: a call without arguments."""
+    out = [0.0] * OUT_LEN
+
+    def call() -> None:
+        fn(POSE, WHEELS, REF, gains, out)
+
+    return call
+
+
 def bench_laws(cfg: Config, samples: int = 20000, batch: int = 1) -> dict[str, dict[str, float]]:
     """Time NTSM, CSM and the naive baseline, interleaved in one run so that machine load affects all alike."""
     results: dict[str, list[float]] = {"ntsm": [], "csm": [], "naive_ntsm": []}
     calls: dict[str, Callable[[], object]] = {}
     for name in ("ntsm", "csm"):
-        fn, g = make_law(name, cfg)
-        out = [0.0] * OUT_LEN
-        calls[name] = lambda fn=fn, g=g, out=out: fn(POSE, WHEELS, REF, g, out)
+        calls[name] = _bound_law(*make_law(name, cfg))
     calls["naive_ntsm"] = lambda: naive_ntsm(POSE, WHEELS, REF, cfg)
     rounds = 10
     for _ in range(rounds):
-        for name, fn in calls.items():
-            results[name].extend(time_call(fn, max(1, samples // rounds), batch))
+        for name, call in calls.items():
+            results[name].extend(time_call(call, max(1, samples // rounds), batch))
     summary = {name: summarise(ts) for name, ts in results.items()}
     summary["ratio"] = {"naive_over_ntsm": summary["naive_ntsm"]["median_us"] / summary["ntsm"]["median_us"]}
     return summary

@@ -29,7 +29,6 @@ from ...firmware.rt.loop import ControlLoop
 from ...firmware.rt.telemetry import TelemetryRing
 from ...firmware.safety import State
 from ...firmware.saturation import saturate
-from ...hal import make_hal
 from ...hal.loopback import LoopbackHal
 from ...host_sim.world import make_world
 from ...firmware.rt.stats import percentile
@@ -108,11 +107,18 @@ class ReplayHal(LoopbackHal):
         return self.clock.wait_next()
 
 
-def _loopback_loop(cfg: Config, scenario: str, law: str, seed: int, ring_rows: int = 256) -> ControlLoop:
+def _loopback_loop(cfg: Config, scenario: str, law: str, seed: int,
+                   ring_rows: int = 256) -> tuple[ControlLoop, LoopbackHal]:
     ref = make_reference(scenario, cfg)
-    hal = make_hal("loopback", cfg, LockstepClock(float(cfg.loop.period_s)),
-                   world=make_world(cfg, seed, ref.start_pose))
-    return ControlLoop(cfg, hal, ref, law=law, ring=TelemetryRing(ring_rows))
+    hal = LoopbackHal(cfg, LockstepClock(float(cfg.loop.period_s)), world=make_world(cfg, seed, ref.start_pose))
+    return ControlLoop(cfg, hal, ref, law=law, ring=TelemetryRing(ring_rows)), hal
+
+
+def _close_hal(loop: ControlLoop) -> None:
+    """Close the loop's HAL: every loop here runs on a :class:`LoopbackHal` (the loop itself sees a ``HalLike``)."""
+    hal = loop.hal
+    assert isinstance(hal, LoopbackHal), type(hal)
+    hal.close()
 
 
 def _drain_nothing(row: Sequence[float]) -> None:
@@ -120,7 +126,7 @@ def _drain_nothing(row: Sequence[float]) -> None:
 
 
 def record_encoder_deltas(cfg: Config, n_ticks: int, scenario: str = "circle", law: str = "ntsm",
-                          seed: int = 0) -> array:
+                          seed: int = 0) -> array[int]:
     """Run the closed loop with the plant for ``n_ticks`` ticks and record the counts of every tick.
 
     Returns
@@ -128,8 +134,7 @@ def record_encoder_deltas(cfg: Config, n_ticks: int, scenario: str = "circle", l
     array('q')
         ``4 * n_ticks`` signed counts, tick-major, wheel order.
     """
-    loop = _loopback_loop(cfg, scenario, law, seed)
-    hal = loop.hal
+    loop, hal = _loopback_loop(cfg, scenario, law, seed)
     cntr = [c.counter for c in DEFAULT_WHEELS]
     rd = hal.fpga.read
     out = array("q", bytes(8 * 4 * n_ticks))
@@ -208,7 +213,7 @@ def bench_cycle(cfg: Config, deltas: Sequence[int], passes: int, warmup: int = 1
             states.append(loop.safety.state.name)
             exceptions += loop.counters["exceptions"]
             loop.finish()
-            loop.hal.close()
+            _close_hal(loop)
     finally:
         if was_enabled:
             gc.enable()
@@ -326,7 +331,7 @@ def bench_parts(cfg: Config, deltas: Sequence[int], snapshots: int, calls_per_sn
         if was_enabled:
             gc.enable()
         loop.finish()
-        loop.hal.close()
+        _close_hal(loop)
     res: dict[str, Any] = {}
     for p in PARTS:
         ts = sorted(times[p][:j])
@@ -404,7 +409,7 @@ def bench_allocation(cfg: Config, deltas: Sequence[int], cycles: int = 10000, wa
             tracemalloc.stop()
     state = loop.safety.state
     loop.finish()
-    loop.hal.close()
+    _close_hal(loop)
     return {
         "cycles": cycles,
         "net_traced_bytes": m1 - m0,

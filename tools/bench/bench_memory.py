@@ -65,7 +65,7 @@ def bench_memory(duration_s: float = 7200.0, sample_s: float = 60.0, budget_byte
     cfg = load_full_config(None).replace({"telemetry": {"max_bytes": int(budget_bytes), "format": fmt,
                                                         "segment_bytes": int(min(64 << 20, budget_bytes // 4))}})
     own = out_dir is None
-    out = Path(tempfile.mkdtemp(prefix="mwomr-bench-memory-")) if own else Path(out_dir)
+    out = Path(tempfile.mkdtemp(prefix="mwomr-bench-memory-")) if out_dir is None else Path(out_dir)
     period = float(cfg.loop.period_s)
     every = max(1, int(round(sample_s / period)))
     samples: list[list[float]] = []

@@ -34,7 +34,7 @@ from .bench_law import summarise, time_call
 
 
 def _session(lib: Any, folder: str) -> tuple[Any, Any, Any]:
-    import nifpga  # type: ignore[import-not-found]
+    import nifpga
 
     from ...host_sim import nifpga_c as nc
 

@@ -23,15 +23,19 @@ from ...hal.can.log_reader import LoggedFrame, read_frames_log
 from ...hal.can.protocol import CMD_IDS, FEEDBACK_IDS, CommandMode
 
 
+def _mode(data: bytes) -> int:
+    """The classic command frame's Mode bits."""
+    return (data[1] >> 4) & 0x03
+
+
 def analyse(frames: Sequence[LoggedFrame], killed_node: int = 0) -> dict[str, Any]:
     """The wire's account of a lost node: last feedback from it, the first DISABLE command after the run's
     ENABLE ones, and the ENABLE commands sent after that first DISABLE (none expected)."""
-    mode = lambda d: (d[1] >> 4) & 0x03  # noqa: E731 - the classic command frame's Mode bits
     cmds = [(f.t_s, f.arbitration_id, f.data) for f in frames if f.arbitration_id in CMD_IDS and f.direction == "T"]
-    first_enable = next((k for k, (_t, _i, d) in enumerate(cmds) if mode(d) == CommandMode.ENABLE), None)
+    first_enable = next((k for k, (_t, _i, d) in enumerate(cmds) if _mode(d) == CommandMode.ENABLE), None)
     if first_enable is None:
         return {"error": "no command frame ever said ENABLE"}
-    first_disable = next((k for k in range(first_enable, len(cmds)) if mode(cmds[k][2]) == CommandMode.DISABLE),
+    first_disable = next((k for k in range(first_enable, len(cmds)) if _mode(cmds[k][2]) == CommandMode.DISABLE),
                          None)
     if first_disable is None:
         return {"error": "no DISABLE after the ENABLE commands"}
@@ -39,7 +43,7 @@ def analyse(frames: Sequence[LoggedFrame], killed_node: int = 0) -> dict[str, An
     fb = [f.t_s for f in frames
           if f.arbitration_id == FEEDBACK_IDS[killed_node] and f.direction == "R" and f.t_s <= t_dis]
     t_fb = fb[-1] if fb else None
-    enable_after = sum(1 for t, _i, d in cmds[first_disable:] if mode(d) == CommandMode.ENABLE)
+    enable_after = sum(1 for t, _i, d in cmds[first_disable:] if _mode(d) == CommandMode.ENABLE)
     return {"t_last_feedback_s": t_fb, "t_first_disable_s": t_dis,
             "last_feedback_to_disable_ms": None if t_fb is None else (t_dis - t_fb) * 1e3,
             "disable_pair_ids": [hex(i) for _t, i, _d in cmds[first_disable:first_disable + 2]],

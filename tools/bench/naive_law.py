@@ -6,12 +6,14 @@ ratio) and an independent statement of eq. 17-29 that the tests compare the firm
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import numpy as np
 
 from ...firmware.config import Config
 
 
-def naive_ntsm(pose, wheel_speed, ref, cfg: Config) -> np.ndarray:
+def naive_ntsm(pose: Sequence[float], wheel_speed: Sequence[float], ref: Sequence[float], cfg: Config) -> np.ndarray:
     """v [N*m] for the NTSM law with the corrected compensation, allocating freely."""
     rob, n = cfg.robot, cfg.ntsm
     r, ab, J0, b0, dbar = rob.r_m, rob.a_m + rob.b_m, rob.J0_Vs2_per_rad, rob.b0_Vs_per_rad, rob.d_bar_V
@@ -36,4 +38,5 @@ def naive_ntsm(pose, wheel_speed, ref, cfg: Config) -> np.ndarray:
     B = np.array([8 * dbar, 8 * dbar, 4 * dbar / ab])
     u_r = -h_inv @ (B * np.sign(s))
     H = J0 / 2 * np.array([[0, 1, 0, 1], [-1, 0, -1, 0], [0, 1, 0, 1], [-1, 0, -1, 0]])
-    return -Q_d[2] * H @ th_d + b0 * th_d + u_eq + u_r
+    v: np.ndarray = -Q_d[2] * H @ th_d + b0 * th_d + u_eq + u_r
+    return v

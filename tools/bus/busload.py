@@ -132,7 +132,7 @@ def _rate_source_is_loop(db: Any, message: Any) -> bool:
     definition = (getattr(db.dbc, "attribute_definitions", None) or {}).get(RATE_ATTRIBUTE)
     choices = getattr(definition, "choices", None)
     if choices and isinstance(value, int) and 0 <= value < len(choices):
-        return choices[value] == LOOP_RATE
+        return bool(choices[value] == LOOP_RATE)
     return False
 
 

@@ -47,8 +47,9 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
-import toml  # cosmic-ray's own dependency: read the configurations as it reads them
+import toml  # type: ignore[import-untyped]  # cosmic-ray's own dependency, untyped: read the configs as it does
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent.parent
@@ -122,12 +123,12 @@ def copy_tree(dst: Path) -> None:
             shutil.copy2(src, dst / rel)
 
 
-def test_files(cfg: dict) -> list[Path]:
+def test_files(cfg: dict[str, Any]) -> list[Path]:
     """The test files a session's test command names."""
     return [ROOT / w for w in shlex.split(cfg["test-command"]) if w.startswith("tests/") and w.endswith(".py")]
 
 
-def equivalents(cfg: dict) -> dict[tuple[str, str], str]:
+def equivalents(cfg: dict[str, Any]) -> dict[tuple[str, str], str]:
     """(line, mutated line), white space removed -> argument, from the ``EQUIVALENT_MUTANTS`` of the session's
     test modules (``tests/mutants.py`` describes them)."""
     # tests/ for ``mutants``; the root for a test module that imports a sibling as ``tests.<layer>.<module>``.
@@ -147,13 +148,13 @@ def equivalents(cfg: dict) -> dict[tuple[str, str], str]:
         sys.path.remove(str(ROOT))
 
 
-def excluded(cfg: dict) -> re.Pattern[str] | None:
+def excluded(cfg: dict[str, Any]) -> re.Pattern[str] | None:
     """The operators the session's operators-filter leaves out, as cosmic-ray matches them."""
     pats = cfg.get("filters", {}).get("operators-filter", {}).get("exclude-operators", [])
     return re.compile("|".join(f"(?:{p})" for p in pats)) if pats else None
 
 
-def tally(session: str, cfg: dict, db: Path, equiv: dict[tuple[str, str], str] | None = None) -> Tally:
+def tally(session: str, cfg: dict[str, Any], db: Path, equiv: dict[tuple[str, str], str] | None = None) -> Tally:
     """Read a cosmic-ray session database into a :class:`Tally` (timeouts apart from the other kills), the
     survivors labelled with ``equiv`` (:func:`equivalents`). Mutants of operators the configuration leaves out
     are not counted, whether or not an earlier run executed them."""
@@ -197,7 +198,7 @@ def tally(session: str, cfg: dict, db: Path, equiv: dict[tuple[str, str], str] |
 NOT_SAMPLED = "not sampled"  # the output of a mutant that --sample left out
 
 
-def sample(db: Path, cfg: dict, n: int, seed: int) -> int:
+def sample(db: Path, cfg: dict[str, Any], n: int, seed: int) -> int:
     """Keep ``n`` of the session's pending mutants, drawn at random with ``seed``; record the rest as not sampled.
     Returns how many were left out."""
     skip = excluded(cfg)

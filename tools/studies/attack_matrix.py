@@ -22,7 +22,7 @@ import struct
 import time
 from collections import Counter
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 from ...firmware.config import Config
 from ...firmware.references import make_reference
@@ -63,6 +63,9 @@ def attack_config(base: Config, key_dir: Path, secoc: bool) -> Config:
 class Attacker:
     """A third bus handle: sniffs every frame (``log``) and sends what ``act(self, frame)`` returns for each."""
 
+    #: The simulated driver nodes of the run, set by :func:`run_attacked` (a row that trips a node genuinely).
+    nodes: DriverNodes
+
     def __init__(self, bus: Any, act: Callable[["Attacker", Any], list[Any]]) -> None:
         self.bus = bus
         self.act = act
@@ -89,6 +92,11 @@ class Attacker:
                            bitrate_switch=fd)
 
 
+def _filters(ids: Sequence[int]) -> list[dict[str, Any]]:
+    """python-can's receive filters for exactly these standard IDs."""
+    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]
+
+
 def run_attacked(cfg: Any, act: Callable[[Attacker, Any], list[Any]] | None, duration_s: float = DURATION_S,
                  before: Callable[[DriverNodes, Attacker], None] | None = None) -> dict[str, Any]:
     """One lockstep Case-2 run with the attacker on the bus; the figures of each side."""
@@ -96,9 +104,8 @@ def run_attacked(cfg: Any, act: Callable[[Attacker, Any], list[Any]] | None, dur
 
     secoc = bool(cfg.can.secoc)
     ch = f"atk-{os.getpid()}-{time.monotonic_ns()}"
-    flt = lambda ids: [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]  # noqa: E731
-    fw_bus = can.Bus(interface="virtual", channel=ch, can_filters=flt(fw_receive_ids(secoc)))
-    node_bus = can.Bus(interface="virtual", channel=ch, can_filters=flt(node_receive_ids(secoc)))
+    fw_bus = can.Bus(interface="virtual", channel=ch, can_filters=_filters(fw_receive_ids(secoc)))
+    node_bus = can.Bus(interface="virtual", channel=ch, can_filters=_filters(node_receive_ids(secoc)))
     atk_bus = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
     try:
         nodes = DriverNodes(cfg, node_bus, make_world(cfg, SEED, make_reference("circle", cfg).start_pose),
@@ -179,7 +186,8 @@ def _fd_frame_with(aid: int, body: bytes, fv: int, rng: random.Random) -> bytes:
 
 def _trunc(m: Any) -> int:
     lay = layout_by_id(m.arbitration_id)
-    return m.data[lay.fv_offset] | (m.data[lay.fv_offset + 1] << 8)
+    data: bytes = m.data
+    return data[lay.fv_offset] | (data[lay.fv_offset + 1] << 8)
 
 
 _CLASSIC_DATA_IDS = {**dict(zip(CMD_IDS, CMD_DATA_IDS)), **dict(zip(FEEDBACK_IDS, FEEDBACK_DATA_IDS)),
@@ -207,7 +215,7 @@ def _forge(a: "Attacker", m: Any, body: bytes, ahead: int) -> Any:
 
 def genuine_commands(r: dict[str, Any]) -> int:
     """Commands the firmware sent to each node (every pair, configure and stop included, and clear exchanges)."""
-    return r["hal"]["command_pairs"] + 2 * r["hal"]["faults_cleared"]
+    return int(r["hal"]["command_pairs"]) + 2 * int(r["hal"]["faults_cleared"])
 
 
 def forged_accepted(r: dict[str, Any]) -> dict[str, int]:

@@ -50,7 +50,8 @@ def run_study(
     standard deviation as ``sd_<figure>`` when there are several); ``variants`` adds (label, physics overrides)
     at the first timestep. ``firmware`` overrides apply at every timestep (the identified J0, b0, d_bar)."""
     rows = []
-    runs = [(ts, "", {}) for ts in timesteps] + [(timesteps[0], label, ov) for label, ov in variants]
+    runs: list[tuple[float, str, dict[str, Any]]] = [(ts, "", {}) for ts in timesteps]
+    runs += [(timesteps[0], label, ov) for label, ov in variants]
     for law in laws:
         for case in FIGURES:
             for ts, label, ov in runs:
@@ -69,7 +70,7 @@ def run_study(
                                        "final_state": "/".join(sorted(states)), "wall_s": sum(walls) / len(walls),
                                        "seeds": len(seeds)}
                 for key in per_seed[0]:
-                    vals = [h[key] for h in per_seed if h[key] is not None]
+                    vals = [v for v in (h[key] for h in per_seed) if v is not None]
                     row[key] = sum(vals) / len(vals) if vals else None
                     if len(vals) > 1:
                         m = row[key]

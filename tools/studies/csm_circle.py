@@ -39,6 +39,8 @@ def one(cfg: Any, law: str, seed: int) -> tuple[dict[str, Any], np.ndarray]:
     """The split of one run's steady error, and its telemetry."""
     res = run_case(cfg, "circle", law, seed=seed)
     tel = res.telemetry
+    if tel is None:
+        raise RuntimeError("run_case kept no telemetry: the split needs it")
     t = tel[:, COL["t_s"]]
     half = t >= 0.5 * t[-1]
     est = {a: tel[:, COL[f"e{a}"]] for a in ("x_m", "y_m", "psi_rad")}

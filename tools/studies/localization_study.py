@@ -173,7 +173,8 @@ def _hal_factory(transport: str, world: Any, closers: list[Any]) -> Any:
 
 
 def _dist(tel: np.ndarray, a: tuple[str, str], b: tuple[str, str]) -> np.ndarray:
-    return np.hypot(tel[:, COL[a[0]]] - tel[:, COL[b[0]]], tel[:, COL[a[1]]] - tel[:, COL[b[1]]])
+    d: np.ndarray = np.hypot(tel[:, COL[a[0]]] - tel[:, COL[b[0]]], tel[:, COL[a[1]]] - tel[:, COL[b[1]]])
+    return d
 
 
 REF, TRUE, DR, EST = ("xr_m", "yr_m"), ("true_x_m", "true_y_m"), ("x_m", "y_m"), ("est_x_m", "est_y_m")

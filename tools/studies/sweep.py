@@ -141,7 +141,10 @@ class Task:
 def draw_runs(cfg: Config, spec: SweepSpec, case: str, runs: int, stream: int) -> dict[str, np.ndarray]:
     """``runs`` plant draws for ``case`` (see the module docstring), reproducible from ``spec.seed``."""
     rng = np.random.default_rng(np.random.SeedSequence(spec.seed, spawn_key=(CASES.index(case), stream)))
-    u = lambda lohi: rng.uniform(lohi[0], lohi[1], runs)  # noqa: E731
+
+    def u(lohi: tuple[float, float]) -> np.ndarray:
+        return rng.uniform(lohi[0], lohi[1], runs)
+
     seeds = rng.integers(0, 2**31 - 1, runs)
     inertia, friction, drive, dist = u(spec.inertia_scale), u(spec.friction_scale), u(spec.drive_gain_scale), \
         u(spec.disturbance_fraction)
@@ -161,7 +164,10 @@ def robots_for(draws: Mapping[str, np.ndarray], controllers: Sequence[str], lo: 
     """Draws ``lo:hi`` with every controller, controller-major (each controller's robots consecutive)."""
     k = hi - lo
     sel = slice(lo, hi)
-    rep = lambda a: np.concatenate([a[sel]] * len(controllers))  # noqa: E731
+
+    def rep(a: np.ndarray) -> np.ndarray:
+        return np.concatenate([a[sel]] * len(controllers))
+
     return RobotParams(
         law=np.repeat(np.array(list(controllers), dtype=object), k), seed=rep(draws["seed"]),
         inertia_scale=rep(draws["inertia_scale"]), friction_scale=rep(draws["friction_scale"]),
@@ -186,17 +192,17 @@ def make_tasks(cfg: Config, spec: SweepSpec) -> list[Task]:
             hi = min(spec.runs, lo + per)
             tasks.append(Task("mc", case, i, robots_for(draws, spec.controllers, lo, hi), spec.duration_s,
                               spec.exact, _steps(cfg, case, spec.duration_s, T), world))
-    case = spec.tradeoff_scenario()
-    if case is not None:
+    tcase = spec.tradeoff_scenario()
+    if tcase is not None:
         ctrls = [c for c in spec.tradeoff_controllers if c in spec.controllers]
-        draws = draw_runs(cfg, spec, case, spec.tradeoff_runs, stream=1)
+        draws = draw_runs(cfg, spec, tcase, spec.tradeoff_runs, stream=1)
         parts = [robots_for(draws, ctrls, 0, spec.tradeoff_runs, lam, pq)
                  for lam in spec.tradeoff_lambdas for pq in spec.tradeoff_pq]
         allr = RobotParams.concat(parts)
         per = max(1, spec.robots_per_task)
         for i, lo in enumerate(range(0, len(allr), per)):
-            tasks.append(Task("tradeoff", case, i, allr.take(slice(lo, lo + per)), spec.duration_s, spec.exact,
-                              _steps(cfg, case, spec.duration_s, T)))
+            tasks.append(Task("tradeoff", tcase, i, allr.take(slice(lo, lo + per)), spec.duration_s, spec.exact,
+                              _steps(cfg, tcase, spec.duration_s, T)))
     return tasks
 
 
@@ -303,11 +309,11 @@ def run_tasks(cfg: Config, tasks: Sequence[Task], workers: int = 1, scheduler: s
             from dask.distributed import Client, as_completed
         except ImportError as exc:  # pragma: no cover - depends on the installation
             raise RuntimeError("--scheduler needs Dask: pip install 'mwomr[cluster]'") from exc
-        with Client(scheduler, timeout=30) as client:
+        with Client(scheduler, timeout=30) as client:  # type: ignore[no-untyped-call]  # dask ships it untyped
             state_f = client.scatter(state, broadcast=True)
             futs = [client.submit(_run_task, state_f, t, pure=False) for t in tasks]
             index = {f.key: i for i, f in enumerate(futs)}
-            for fut in as_completed(futs):
+            for fut in as_completed(futs):  # type: ignore[no-untyped-call]  # dask ships it untyped
                 i = index[fut.key]
                 results[i] = fut.result()
                 done += tasks[i].robot_steps
@@ -341,8 +347,8 @@ def run_tasks(cfg: Config, tasks: Sequence[Task], workers: int = 1, scheduler: s
         q = ctx.Queue()
         with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_local_worker,
                                     initargs=(q,)) as pool:
-            futs = {pool.submit(_run_task_reporting, state, i, t): i for i, t in enumerate(tasks)}
-            pending = set(futs)
+            pool_futs = {pool.submit(_run_task_reporting, state, i, t): i for i, t in enumerate(tasks)}
+            pending = set(pool_futs)
             while pending:
                 finished, pending = cf.wait(pending, timeout=0.2, return_when=cf.FIRST_COMPLETED)
                 try:
@@ -352,7 +358,7 @@ def run_tasks(cfg: Config, tasks: Sequence[Task], workers: int = 1, scheduler: s
                 except queue_mod.Empty:
                     pass
                 for f in finished:
-                    results[futs[f]] = f.result()
+                    results[pool_futs[f]] = f.result()
                 if progress is not None:
                     progress(min(done, total), total)
     return [r for r in results if r is not None]
@@ -422,11 +428,11 @@ def summarise(spec: SweepSpec, tasks: Sequence[Task], results: Sequence[BatchRes
         out["cases"][case] = {"table": table,
                               "runs": {c: {k: v.tolist() for k, v in m.items()} for c, m in per.items()}}
         out["claims"] += _claims(case, per)
-    case = spec.tradeoff_scenario()
-    if case is not None:
-        res = _collect(tasks, results, "tradeoff", case)
+    tcase = spec.tradeoff_scenario()
+    if tcase is not None:
+        res = _collect(tasks, results, "tradeoff", tcase)
         if res is not None:
-            out["tradeoff"] = _tradeoff(case, res)
+            out["tradeoff"] = _tradeoff(tcase, res)
     return out
 
 

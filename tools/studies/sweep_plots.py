@@ -8,9 +8,12 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 from ..runs.plots import controller_label
 
@@ -19,7 +22,7 @@ _COLOURS = {"ntsm": "C0", "csm": "C1", "ntsm-smooth": "C2"}
 _DPI = 120
 
 
-def _figure(w: float, h: float):
+def _figure(w: float, h: float) -> Figure:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -30,7 +33,8 @@ def _figure(w: float, h: float):
 
 def _positive(x: Any) -> np.ndarray:
     a = np.asarray(x, dtype=float)
-    return a[np.isfinite(a) & (a > 0)]
+    out: np.ndarray = a[np.isfinite(a) & (a > 0)]
+    return out
 
 
 def _plain_ticks(ax: Any, log: bool) -> None:
