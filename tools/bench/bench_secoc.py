@@ -207,6 +207,35 @@ def bench_secoc(cycles: int = 20000, growth_calls: int = 1_000_000, loop: bool =
         raise ValueError(f"cycles = {cycles!r}: must be an integer >= 1000")
     if isinstance(growth_calls, bool) or not isinstance(growth_calls, int) or growth_calls < 1000:
         raise ValueError(f"growth_calls = {growth_calls!r}: must be an integer >= 1000")
+    names, skipped = _available(backends)
+    sides = {b: _FirmwareSide(b, cycles + 2 * BLOCK) for b in names}
+    samples, st_samples = _time_sides(sides, cycles)
+    _check_accepted(sides, cycles)
+    per_cycle = {b: _summary(samples[b]) for b in names}
+    status_check = {b: _summary(st_samples[b]) for b in names}
+    # The control: fixed busy work as long as each backend's median cycle, timed back to back. Its p99 is the
+    # machine's (preemption by other processes), not the MAC's: a longer piece of work is preempted more often.
+    from .bench_rt import control_chunk
+
+    control = {b: control_chunk(per_cycle[b]["median_us"] * 1e3, min(cycles, 5000)) for b in names}
+    res: dict[str, Any] = {"cycles": cycles, "block": BLOCK, "per_cycle": per_cycle, "status_check": status_check,
+                           "control": control, "skipped": skipped, "ratio": {},
+                           "load_average_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
+                           "cpus": os.cpu_count()}
+    if "openssl" in per_cycle and "python" in per_cycle:
+        o, p = per_cycle["openssl"], per_cycle["python"]
+        res["ratio"] = {"python_over_openssl_median": p["median_us"] / o["median_us"],
+                        "python_over_openssl_p99": p["p99_us"] / o["p99_us"]}
+    if fw_cycle is None and loop:
+        fw_cycle = _firmware_cycle(cfg)
+    res["budget"] = _budget(names, per_cycle, status_check, fw_cycle)
+    res["allocation"] = [bench_allocation(b, growth_calls if b == "openssl" else max(1000, growth_calls // 10))
+                         for b in names]
+    return res
+
+
+def _available(backends: Sequence[str]) -> tuple[list[str], dict[str, str]]:
+    """The backends that can run here, and why each other one cannot (``openssl`` without ``cryptography``)."""
     skipped: dict[str, str] = {}
     names = []
     for b in backends:
@@ -215,9 +244,14 @@ def bench_secoc(cycles: int = 20000, growth_calls: int = 1_000_000, loop: bool =
             skipped[b] = why
         else:
             names.append(b)
-    sides = {b: _FirmwareSide(b, cycles + 2 * BLOCK) for b in names}
-    samples = {b: array("q") for b in names}
-    st_samples = {b: array("q") for b in names}
+    return names, skipped
+
+
+def _time_sides(sides: dict[str, _FirmwareSide], cycles: int) -> tuple[dict[str, array[int]], dict[str, array[int]]]:
+    """Per-cycle and per-status-check times [ns] of each side, warmed up, in alternating blocks of :data:`BLOCK`
+    (so that the machine's load falls on every backend alike), with the garbage collector off."""
+    samples = {b: array("q") for b in sides}
+    st_samples = {b: array("q") for b in sides}
     clock = time.perf_counter_ns
     was_enabled = gc.isenabled()
     gc.collect()
@@ -244,35 +278,34 @@ def bench_secoc(cycles: int = 20000, growth_calls: int = 1_000_000, loop: bool =
     finally:
         if was_enabled:
             gc.enable()
+    return samples, st_samples
+
+
+def _check_accepted(sides: dict[str, _FirmwareSide], cycles: int) -> None:
+    """Every timed feedback frame (and the warm-up's) was accepted: the bench verified what it timed."""
     for b, side in sides.items():
         accepted = sum(rx.results[SecResult.OK] for rx in side.fb_rx)
         if accepted != 2 * (cycles + BLOCK):
             raise RuntimeError(f"{b}: {accepted} feedback frames accepted of {2 * (cycles + BLOCK)}: the bench "
                                "did not verify what it timed")
-    per_cycle = {b: _summary(samples[b]) for b in names}
-    status_check = {b: _summary(st_samples[b]) for b in names}
-    # The control: fixed busy work as long as each backend's median cycle, timed back to back. Its p99 is the
-    # machine's (preemption by other processes), not the MAC's: a longer piece of work is preempted more often.
-    from .bench_rt import control_chunk
 
-    control = {b: control_chunk(per_cycle[b]["median_us"] * 1e3, min(cycles, 5000)) for b in names}
-    res: dict[str, Any] = {"cycles": cycles, "block": BLOCK, "per_cycle": per_cycle, "status_check": status_check,
-                           "control": control, "skipped": skipped, "ratio": {},
-                           "load_average_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
-                           "cpus": os.cpu_count()}
-    if "openssl" in per_cycle and "python" in per_cycle:
-        o, p = per_cycle["openssl"], per_cycle["python"]
-        res["ratio"] = {"python_over_openssl_median": p["median_us"] / o["median_us"],
-                        "python_over_openssl_p99": p["p99_us"] / o["p99_us"]}
-    if fw_cycle is None and loop:
-        from . import bench_loop
 
-        if cfg is None:
-            from ..runs.config import load_host_config
+def _firmware_cycle(cfg: Config | None) -> dict[str, Any]:
+    """The firmware cycle for the budget, timed here (``bench_loop``, one pass) on ``cfg`` or the shipped one."""
+    from . import bench_loop
 
-            cfg = load_host_config(None)
-        deltas = bench_loop.record_encoder_deltas(cfg, 13100)
-        fw_cycle = bench_loop.bench_cycle(cfg, deltas, passes=1)
+    if cfg is None:
+        from ..runs.config import load_host_config
+
+        cfg = load_host_config(None)
+    deltas = bench_loop.record_encoder_deltas(cfg, 13100)
+    return bench_loop.bench_cycle(cfg, deltas, passes=1)
+
+
+def _budget(names: Sequence[str], per_cycle: dict[str, dict[str, float]], status_check: dict[str, dict[str, float]],
+            fw_cycle: dict[str, Any] | None) -> dict[str, Any]:
+    """The period's budget per backend: the MAC work of a cycle (the status check at its share), and with the
+    firmware cycle beside it the total and the headroom, by medians and by summed p99s."""
     budget: dict[str, Any] = {"period_us": PERIOD_US, "firmware_cycle": None, "by_backend": {}}
     if fw_cycle is not None:
         budget["firmware_cycle"] = {k: fw_cycle[k] for k in ("median_us", "p99_us", "n")}
@@ -287,10 +320,7 @@ def bench_secoc(cycles: int = 20000, growth_calls: int = 1_000_000, loop: bool =
             row.update({"cycle_plus_mac_median_us": tot_med, "cycle_plus_mac_p99_sum_us": tot_p99,
                         "headroom_median_us": PERIOD_US - tot_med, "headroom_p99_sum_us": PERIOD_US - tot_p99})
         budget["by_backend"][b] = row
-    res["budget"] = budget
-    res["allocation"] = [bench_allocation(b, growth_calls if b == "openssl" else max(1000, growth_calls // 10))
-                         for b in names]
-    return res
+    return budget
 
 
 def format_text(res: dict[str, Any]) -> str:

@@ -260,142 +260,190 @@ def run_benchmarks(
 
 # -- the text report ----------------------------------------------------------------------------------------------
 def format_text(res: dict[str, Any]) -> str:
-    """The figures of :func:`run_benchmarks` as readable tables with units."""
+    """The figures of :func:`run_benchmarks` as readable tables with units: one named step per section."""
+    out = _text_header(res)
+    out += _text_law(res["law"])
+    out += _text_cycle(res)
+    if res.get("secoc") is not None:
+        out += [bench_secoc.format_text(res["secoc"]).rstrip("\n"), ""]
+    out += _text_realtime(res)
+    out += _text_rtf_and_hil(res["rtf"], res["hil"])
+    out += _text_world(res.get("world"))
+    out += _text_later_sections(res)
+    out.append("")
+    if res.get("faults"):
+        out.append("FAULT in: " + "; ".join(res["faults"]))
+    out.append(f"{res['wall_s']:.0f} s in all")
+    return "\n".join(out)
+
+
+def _text_header(res: dict[str, Any]) -> list[str]:
+    """The machine line, the scheduling notice and the parts that ended in FAULT."""
+    m = res["machine"]
+    out = [f"mwomr bench on {m['implementation']} {m['python']}, {m['system']} {m['processor']}, {m['cpus']} CPUs"
+           + (" (QUICK: few samples, figures indicative only)" if m["quick"] else "")]
+    if res.get("scheduling"):
+        out.append(f"note: {res['scheduling']}")
+    if res.get("faults"):
+        out.append("FAULT: these parts' closed loop ended in FAULT, so their figures describe a stopped loop: "
+                   + "; ".join(res["faults"]))
+    out.append("")
+    return out
+
+
+def _text_law(law: dict[str, Any]) -> list[str]:
+    """(a): one law evaluation per law, and the naive baseline's ratio."""
+    out = ["(a) one law evaluation, kinematics included (per call, timer overhead included)",
+           f"  {'law':<22}{'median us':>10}{'p99 us':>10}{'max us':>10}{'n':>8}"]
+    for name in ("ntsm", "csm", "naive_ntsm"):
+        r = law[name]
+        out.append(f"  {name:<22}{r['median_us']:>10.2f}{r['p99_us']:>10.2f}{r['max_us']:>10.1f}{r['n']:>8}")
+    out.append(f"  naive baseline / firmware NTSM (medians, same run): {law['ratio']['naive_over_ntsm']:.1f} x")
+    out.append("")
+    return out
+
+
+def _text_cycle(res: dict[str, Any]) -> list[str]:
+    """(b): the firmware cycle beside fixed work of the same length, its budget by part, its allocation."""
     from .bench_loop import PARTS
 
-    m = res["machine"]
-    out: list[str] = []
-    w = out.append
-    w(f"mwomr bench on {m['implementation']} {m['python']}, {m['system']} {m['processor']}, {m['cpus']} CPUs"
-      + (" (QUICK: few samples, figures indicative only)" if m["quick"] else ""))
-    if res.get("scheduling"):
-        w(f"note: {res['scheduling']}")
-    if res.get("faults"):
-        w("FAULT: these parts' closed loop ended in FAULT, so their figures describe a stopped loop: "
-          + "; ".join(res["faults"]))
-    w("")
-    w("(a) one law evaluation, kinematics included (per call, timer overhead included)")
-    w(f"  {'law':<22}{'median us':>10}{'p99 us':>10}{'max us':>10}{'n':>8}")
-    for name in ("ntsm", "csm", "naive_ntsm"):
-        r = res["law"][name]
-        w(f"  {name:<22}{r['median_us']:>10.2f}{r['p99_us']:>10.2f}{r['max_us']:>10.1f}{r['n']:>8}")
-    w(f"  naive baseline / firmware NTSM (medians, same run): {res['law']['ratio']['naive_over_ntsm']:.1f} x")
-    w("")
-    c = res["cycle"]
-    w("(b) one firmware cycle, loop.step() on the loopback HAL, the plant replayed outside the timed region")
-    w(f"  {'':<22}{'median us':>10}{'p99 us':>10}{'p99.9 us':>10}{'max us':>10}{'n':>8}")
-    w(f"  {'cycle':<22}{c['median_us']:>10.2f}{c['p99_us']:>10.2f}{c['p999_us']:>10.2f}{c['max_us']:>10.1f}"
-      f"{c['n']:>8}")
-    k = res["control_chunk"]
-    w(f"  {'fixed work, same length':<22}{k['median_us']:>10.2f}{k['p99_us']:>10.2f}{k['p999_us']:>10.2f}"
-      f"{k['max_us']:>10.1f}{k['n']:>8}   <- the machine's own spread")
-    w(f"  final states {', '.join(c['states'])}; exceptions {c['exceptions']}; timer overhead "
-      f"{c['timer_overhead_ns']:.0f} ns")
-    p = res["parts"]
-    w("  budget, each part timed in isolation on states of the run (median us, timer overhead removed):")
-    w("  " + "".join(f"{name:>12}" for name in PARTS) + f"{'sum':>10}{'rest':>10}{'cycle':>10}")
-    w("  " + "".join(f"{p[name]['median_us']:>12.2f}" for name in PARTS)
-      + f"{p['sum_median_us']:>10.2f}{p['rest_us']:>10.2f}{p['cycle_median_us']:>10.2f}")
-    w("  (cycle: the median of the cycles run between the parts' pauses, same minutes; rest = cycle - sum: the")
-    w("  safety checks, the calls between the parts, and the cost of running them in sequence, cache included)")
-    a = res["allocation"]
-    w(f"  allocation over {a['cycles']} steady-state cycles: {a['net_traced_bytes']} B net traced "
-      f"(firmware/, hal/), {a['net_gc_objects']} net gc-tracked objects, containers "
-      + ", ".join(f"{t} {n:+d}" for t, n in a["net_containers"].items()) + f"; state {a['state']}")
-    w("")
-    if res.get("secoc") is not None:
-        w(bench_secoc.format_text(res["secoc"]).rstrip("\n"))
-        w("")
+    c, k, p, a = res["cycle"], res["control_chunk"], res["parts"], res["allocation"]
+    return [
+        "(b) one firmware cycle, loop.step() on the loopback HAL, the plant replayed outside the timed region",
+        f"  {'':<22}{'median us':>10}{'p99 us':>10}{'p99.9 us':>10}{'max us':>10}{'n':>8}",
+        f"  {'cycle':<22}{c['median_us']:>10.2f}{c['p99_us']:>10.2f}{c['p999_us']:>10.2f}{c['max_us']:>10.1f}"
+        f"{c['n']:>8}",
+        f"  {'fixed work, same length':<22}{k['median_us']:>10.2f}{k['p99_us']:>10.2f}{k['p999_us']:>10.2f}"
+        f"{k['max_us']:>10.1f}{k['n']:>8}   <- the machine's own spread",
+        f"  final states {', '.join(c['states'])}; exceptions {c['exceptions']}; timer overhead "
+        f"{c['timer_overhead_ns']:.0f} ns",
+        "  budget, each part timed in isolation on states of the run (median us, timer overhead removed):",
+        "  " + "".join(f"{name:>12}" for name in PARTS) + f"{'sum':>10}{'rest':>10}{'cycle':>10}",
+        "  " + "".join(f"{p[name]['median_us']:>12.2f}" for name in PARTS)
+        + f"{p['sum_median_us']:>10.2f}{p['rest_us']:>10.2f}{p['cycle_median_us']:>10.2f}",
+        "  (cycle: the median of the cycles run between the parts' pauses, same minutes; rest = cycle - sum: the",
+        "  safety checks, the calls between the parts, and the cost of running them in sequence, cache included)",
+        f"  allocation over {a['cycles']} steady-state cycles: {a['net_traced_bytes']} B net traced "
+        f"(firmware/, hal/), {a['net_gc_objects']} net gc-tracked objects, containers "
+        + ", ".join(f"{t} {n:+d}" for t, n in a["net_containers"].items()) + f"; state {a['state']}",
+        "",
+    ]
+
+
+def _text_realtime(res: dict[str, Any]) -> list[str]:
+    """(c): the noise floor, the real-time loop per rate with its stall probe, the sleep strategies."""
     nf = res["noise_floor"]
-    w(f"(c) noise floor (a spin loop doing nothing, real-time settings on): {nf['gaps_per_s']:.0f} gaps/s over "
-      f"{nf['threshold_us']:g} us, {nf['gaps_over_50us_per_s']:.0f}/s over 50 us, "
-      f"{nf['gaps_over_1ms_per_s']:.1f}/s over 1 ms, max {nf['max_gap_us']:.0f} us, "
-      f"{100 * nf['lost_fraction']:.1f} % of the time lost")
-    w("    real-time loop, closed loop of Case 2 (firmware cycle + plant step), wake-up lateness after warm-up")
-    w(f"  {'rate':>8}{'sleep':>12}{'s':>6}{'p50 us':>9}{'p99 us':>9}{'p99.9 us':>10}{'max us':>9}"
-      f"{'overruns':>10}{'exec p50':>10}{'exec p99.9':>12}{'CPU %':>7}  state")
+    out = [f"(c) noise floor (a spin loop doing nothing, real-time settings on): {nf['gaps_per_s']:.0f} gaps/s over "
+           f"{nf['threshold_us']:g} us, {nf['gaps_over_50us_per_s']:.0f}/s over 50 us, "
+           f"{nf['gaps_over_1ms_per_s']:.1f}/s over 1 ms, max {nf['max_gap_us']:.0f} us, "
+           f"{100 * nf['lost_fraction']:.1f} % of the time lost",
+           "    real-time loop, closed loop of Case 2 (firmware cycle + plant step), wake-up lateness after warm-up",
+           f"  {'rate':>8}{'sleep':>12}{'s':>6}{'p50 us':>9}{'p99 us':>9}{'p99.9 us':>10}{'max us':>9}"
+           f"{'overruns':>10}{'exec p50':>10}{'exec p99.9':>12}{'CPU %':>7}  state"]
     for r in res["realtime_loop"]:
         la, ex = r["lateness"], r["cycle_exec"]
-        w(f"  {r['rate_hz']:>6.0f}Hz{r['sleep']:>12}{r['duration_s']:>6.0f}{la['p50_us']:>9.1f}{la['p99_us']:>9.1f}"
-          f"{la['p999_us']:>10.1f}{la['max_us']:>9.0f}{r['overruns']:>10}{ex['p50_us']:>10.1f}"
-          f"{ex['p999_us']:>12.1f}{100 * r['cpu_share']:>7.1f}  {r['final_state']}"
-          + (f" ({r['fault_reason']} at {r['fault_at_s']:.1f} s)" if r["fault_at_s"] is not None else ""))
-    for r in res["realtime_loop"]:
-        sp = r.get("stall_probe") or {}
-        if sp.get("available"):
-            att = sp.get("fault")
-            blame = "" if att is None else (
-                "; the FAULT coincided with a host stall over the ride-through" if att["host_stall"]
-                else "; NO host stall over the ride-through coincided with the FAULT")
-            w(f"  {r['rate_hz']:>6.0f}Hz host stall probe (cyclictest, SCHED_FIFO {sp['priority']}): max "
-              f"{sp['max_us']} us over {sp['samples']} wake-ups (the loop's own max {r['loop_max_lateness_us']:.0f}"
-              f" us){blame}")
-        else:
-            w(f"  {r['rate_hz']:>6.0f}Hz host stall probe: none ({sp.get('why')})")
+        out.append(f"  {r['rate_hz']:>6.0f}Hz{r['sleep']:>12}{r['duration_s']:>6.0f}{la['p50_us']:>9.1f}"
+                   f"{la['p99_us']:>9.1f}{la['p999_us']:>10.1f}{la['max_us']:>9.0f}{r['overruns']:>10}"
+                   f"{ex['p50_us']:>10.1f}{ex['p999_us']:>12.1f}{100 * r['cpu_share']:>7.1f}  {r['final_state']}"
+                   + (f" ({r['fault_reason']} at {r['fault_at_s']:.1f} s)" if r["fault_at_s"] is not None else ""))
+    out += [_text_stall_probe(r) for r in res["realtime_loop"]]
     if res["realtime_loop"]:
-        w("  real-time settings: " + "; ".join(f"{k}: {v}" for k, v in res["realtime_loop"][0]["realtime"].items()))
+        out.append("  real-time settings: "
+                   + "; ".join(f"{k}: {v}" for k, v in res["realtime_loop"][0]["realtime"].items()))
     for cmp_ in res["sleep_comparison"]:
-        w(f"  sleep strategies side by side at {cmp_['rate_hz']:g} Hz, alternating {cmp_['chunk_s']:g} s chunks:")
-        for how in ("sleep_spin", "nanosleep"):
-            la = cmp_[how]["lateness"]
-            w(f"    {how:<12} p50 {la['p50_us']:7.1f}  p99 {la['p99_us']:7.1f}  p99.9 {la['p999_us']:7.1f}  max "
-              f"{la['max_us']:7.0f} us; overruns {cmp_[how]['overruns']}; CPU {100 * cmp_[how]['cpu_share']:.1f} %")
-        rt = cmp_["ratio_nanosleep_over_sleep_spin"]
-        w(f"    nanosleep / sleep_spin: p50 {rt['p50_us']:.2f}, p99 {rt['p99_us']:.2f}, p99.9 {rt['p999_us']:.2f}; "
-          f"lower p99: {cmp_['better_p99']}")
-    w("")
-    f = res["rtf"]
-    w(f"(d) Case 2 simulation in lockstep: {f['median']:.1f} simulated s per wall s (median of "
-      f"{len(f['runs'])} runs of {f['simulated_s']:g} s: {f['runs']})")
-    h = res["hil"]
+        out += _text_sleep_comparison(cmp_)
+    out.append("")
+    return out
+
+
+def _text_stall_probe(r: dict[str, Any]) -> str:
+    """One real-time rate's host stall probe (cyclictest beside the loop), or why there was none."""
+    sp = r.get("stall_probe") or {}
+    if not sp.get("available"):
+        return f"  {r['rate_hz']:>6.0f}Hz host stall probe: none ({sp.get('why')})"
+    att = sp.get("fault")
+    blame = "" if att is None else (
+        "; the FAULT coincided with a host stall over the ride-through" if att["host_stall"]
+        else "; NO host stall over the ride-through coincided with the FAULT")
+    return (f"  {r['rate_hz']:>6.0f}Hz host stall probe (cyclictest, SCHED_FIFO {sp['priority']}): max "
+            f"{sp['max_us']} us over {sp['samples']} wake-ups (the loop's own max {r['loop_max_lateness_us']:.0f}"
+            f" us){blame}")
+
+
+def _text_sleep_comparison(cmp_: dict[str, Any]) -> list[str]:
+    """The two sleep strategies side by side at one rate, and their ratio."""
+    out = [f"  sleep strategies side by side at {cmp_['rate_hz']:g} Hz, alternating {cmp_['chunk_s']:g} s chunks:"]
+    for how in ("sleep_spin", "nanosleep"):
+        la = cmp_[how]["lateness"]
+        out.append(f"    {how:<12} p50 {la['p50_us']:7.1f}  p99 {la['p99_us']:7.1f}  p99.9 {la['p999_us']:7.1f}  max "
+                   f"{la['max_us']:7.0f} us; overruns {cmp_[how]['overruns']}; "
+                   f"CPU {100 * cmp_[how]['cpu_share']:.1f} %")
+    rt = cmp_["ratio_nanosleep_over_sleep_spin"]
+    out.append(f"    nanosleep / sleep_spin: p50 {rt['p50_us']:.2f}, p99 {rt['p99_us']:.2f}, "
+               f"p99.9 {rt['p999_us']:.2f}; lower p99: {cmp_['better_p99']}")
+    return out
+
+
+def _text_rtf_and_hil(f: dict[str, Any], h: dict[str, Any]) -> list[str]:
+    """(d) the lockstep simulation's real-time factor and (e) the host-in-the-loop round trip."""
+    out = [f"(d) Case 2 simulation in lockstep: {f['median']:.1f} simulated s per wall s (median of "
+           f"{len(f['runs'])} runs of {f['simulated_s']:g} s: {f['runs']})"]
     if not h["available"]:
-        w(f"(e) host-in-the-loop round trip: not available: {h['reason']}")
-    else:
-        rt = h["round_trip_us"] or {}
-        w(f"(e) host-in-the-loop, {h['duration_s']:g} s real time over {h['bus']}: command-to-feedback round trip "
-          f"p50 {rt.get('p50', float('nan')):.0f} us, p99 {rt.get('p99', float('nan')):.0f} us, "
-          f"max {rt.get('max', float('nan')):.0f} us; fresh feedback {100 * h['fresh_fraction']:.2f} %, "
-          f"stale cycles {h['stale_cycles']}, final {h['final_state']} ({h['fault_reason']})")
-    wd = res.get("world")
-    if wd:
-        w("(f) the simulated world, per plant: one plant step alone (open loop), and Case 2 in closed loop on it")
-        w(f"  {'plant':<8}{'step p50 us':>12}{'step p99 us':>12}{'plant RTF':>11}{'case 2 wall s':>15}"
-          f"{'case 2 RTF':>12}{'state':>9}")
-        for r in wd["plants"]:
-            w(f"  {r['plant']:<8}{r['step_median_us']:>12.1f}{r['step_p99_us']:>12.1f}{r['rtf']:>11.1f}"
-              f"{r['case2_wall_s']:>15.2f}{r['case2_rtf']:>12.1f}{r['case2_final_state']:>9}")
-        for name, ratio in wd.get("ratios", {}).items():
-            w(f"  {name}: step {ratio['step_median']:.1f} x, Case 2 wall {ratio['case2_wall']:.2f} x the ideal plant's")
-        for name, why in wd.get("skipped", {}).items():
-            w(f"  {name}: not measured: {why}")
+        out.append(f"(e) host-in-the-loop round trip: not available: {h['reason']}")
+        return out
+    rt = h["round_trip_us"] or {}
+    out.append(f"(e) host-in-the-loop, {h['duration_s']:g} s real time over {h['bus']}: command-to-feedback round "
+               f"trip p50 {rt.get('p50', float('nan')):.0f} us, p99 {rt.get('p99', float('nan')):.0f} us, "
+               f"max {rt.get('max', float('nan')):.0f} us; fresh feedback {100 * h['fresh_fraction']:.2f} %, "
+               f"stale cycles {h['stale_cycles']}, final {h['final_state']} ({h['fault_reason']})")
+    return out
+
+
+def _text_world(wd: dict[str, Any] | None) -> list[str]:
+    """(f): each plant's step cost and its Case 2 closed loop, the ratios to the ideal plant, what was skipped."""
+    if not wd:
+        return []
+    out = ["(f) the simulated world, per plant: one plant step alone (open loop), and Case 2 in closed loop on it",
+           f"  {'plant':<8}{'step p50 us':>12}{'step p99 us':>12}{'plant RTF':>11}{'case 2 wall s':>15}"
+           f"{'case 2 RTF':>12}{'state':>9}"]
+    for r in wd["plants"]:
+        out.append(f"  {r['plant']:<8}{r['step_median_us']:>12.1f}{r['step_p99_us']:>12.1f}{r['rtf']:>11.1f}"
+                   f"{r['case2_wall_s']:>15.2f}{r['case2_rtf']:>12.1f}{r['case2_final_state']:>9}")
+    for name, ratio in wd.get("ratios", {}).items():
+        out.append(f"  {name}: step {ratio['step_median']:.1f} x, Case 2 wall {ratio['case2_wall']:.2f} x the ideal "
+                   "plant's")
+    for name, why in wd.get("skipped", {}).items():
+        out.append(f"  {name}: not measured: {why}")
+    return out
+
+
+def _text_later_sections(res: dict[str, Any]) -> list[str]:
+    """(g) the localisation EKF, (h) the nifpga register I/O and (i) the ARMv7 instruction counts, where present."""
+    out: list[str] = []
     lo = res.get("localization")
     if lo:
         from .bench_localization import format_text as loc_text
 
-        w("(g) " + loc_text(lo))
         c = lo["cycle_ekf"]
-        w(f"  cycle with localization.mode = ekf (no fix in the replay): median {c['median_us']:.2f} us, p99 "
-          f"{c['p99_us']:.2f} us, {lo['cycle_ekf_over_dead_reckoning']:.2f} x the dead-reckoning cycle of (b); "
-          f"final states {', '.join(c['states'])}")
+        out += ["(g) " + loc_text(lo),
+                f"  cycle with localization.mode = ekf (no fix in the replay): median {c['median_us']:.2f} us, p99 "
+                f"{c['p99_us']:.2f} us, {lo['cycle_ekf_over_dead_reckoning']:.2f} x the dead-reckoning cycle of "
+                f"(b); final states {', '.join(c['states'])}"]
     nio = res.get("nifpga_io")
     if nio:
         if "skipped" in nio:
-            w(f"(h) nifpga register I/O: not measured: {nio['skipped']}")
+            out.append(f"(h) nifpga register I/O: not measured: {nio['skipped']}")
         else:
             from .bench_nifpga import format_text as nio_text
 
-            w("(h) nifpga register I/O per call and per cycle, over the host's libNiFpga.so (memory mode) [us]")
-            w("  " + nio_text(nio).replace("\n", "\n  "))
+            out += ["(h) nifpga register I/O per call and per cycle, over the host's libNiFpga.so (memory mode) [us]",
+                    "  " + nio_text(nio).replace("\n", "\n  ")]
     ins = res.get("insn")
     if ins:
         if isinstance(ins.get("skipped"), str):  # the whole section; a report holds a dict of skips
-            w(f"(i) ARMv7 instructions per cycle: not counted: {ins['skipped']}")
+            out.append(f"(i) ARMv7 instructions per cycle: not counted: {ins['skipped']}")
         else:
             from ..target.insn import format_text as insn_text
 
-            w("(i) " + insn_text(ins).replace("\n", "\n  ").lstrip())
-    w("")
-    if res.get("faults"):
-        w("FAULT in: " + "; ".join(res["faults"]))
-    w(f"{res['wall_s']:.0f} s in all")
-    return "\n".join(out)
+            out.append("(i) " + insn_text(ins).replace("\n", "\n  ").lstrip())
+    return out
