@@ -24,8 +24,8 @@ from mwomr.hal.can.protocol.e2e import data_id_seed  # noqa: E402
 from mwomr.tools.runs.config import load_full_config  # noqa: E402
 from mwomr.tools.runs.runner import run_case  # noqa: E402
 from mwomr.tools.studies.attack_matrix import (  # noqa: E402
-    SECURED_IDS, Attacker, _fd_frame_with, _trunc, attack_config, format_table, forged_accepted, genuine_commands,
-    make_fault_clear, run_attacked, run_matrix,
+    ROWS, SECURED_IDS, Attacker, _fd_frame_with, _trunc, attack_config, format_table, forged_accepted,
+    genuine_commands, make_fault_clear, run_attacked, run_matrix,
 )
 
 BASE = load_full_config(None)
@@ -103,14 +103,7 @@ def test_random_frames(keys: Path, baseline: dict[str, Any]) -> None:
 def test_forged_enable_counter_ahead(keys: Path) -> None:
     """ENABLE at duty 1.0 with a freshness 1..window ahead of the sniffed one and a valid CRC: refused by the MAC;
     the node's invalid-MAC budget trips after 8, the node latches FAULT (AUTH_FAILURES) and the robot stops."""
-    def act(a: Attacker, m: Any) -> list[Any]:
-        if m.arbitration_id not in (0x110, 0x111):
-            return []
-        body = struct.pack("<Bhh", 1 << 4, 32767, 32767)  # ENABLE, duty 1.0 on both wheels
-        fv = _trunc(m) + a.rng.randint(1, 1024)
-        return [a.frame(m.arbitration_id, _fd_frame_with(m.arbitration_id, body, fv & 0xFFFF, a.rng), True)]
-
-    r = run_attacked(_cfg(keys, True), act)
+    r = run_attacked(_cfg(keys, True), ROWS["forged ENABLE, counter ahead"]())
     _assert_nothing_forged_accepted(r)
     for n in range(2):
         node = r["nodes"]["nodes"][n]
@@ -120,17 +113,7 @@ def test_forged_enable_counter_ahead(keys: Path) -> None:
 
 def test_spoofed_feedback(keys: Path, baseline: dict[str, Any]) -> None:
     """+1 count per frame on every wheel, freshness one ahead, valid CRC: refused; the firmware's budget trips."""
-    def act(a: Attacker, m: Any) -> list[Any]:
-        if m.arbitration_id not in (0x120, 0x121):
-            return []
-        d = bytearray(m.data)
-        for at in (2, 5):
-            c = (d[at] | d[at + 1] << 8 | d[at + 2] << 16) + 1 + a.sent
-            d[at:at + 3] = (c & 0xFFFFFF).to_bytes(3, "little")
-        return [a.frame(m.arbitration_id, _fd_frame_with(m.arbitration_id, bytes(d[1:10]), (_trunc(m) + 1) & 0xFFFF,
-                                                         a.rng), True)]
-
-    r = run_attacked(_cfg(keys, True), act)
+    r = run_attacked(_cfg(keys, True), ROWS["spoofed feedback (bias)"]())
     _assert_nothing_forged_accepted(r)
     assert r["metrics"]["final_state"] == "FAULT"
     assert "invalid-MAC budget" in (r["hal"]["device_fault_text"] or "")

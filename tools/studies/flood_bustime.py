@@ -37,15 +37,15 @@ genuine frames still draining after it are not counted (neither as sent nor in t
 
 from __future__ import annotations
 
-import argparse
 import heapq
 import json
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NoReturn, Sequence
+from typing import Any, Sequence
 
 from ..bus.fd_load import fd_frame_bits_worst_case
+from ..cli.main import OneLineParser
 
 PERIOD_NS = 1_000_000  # [ns] the loop period (loop.period_s = 1 ms)
 STATUS_EVERY = 10  # [periods] the status frames' GenMsgCycleTime, 10 ms
@@ -283,17 +283,9 @@ def plot(rows: list[dict[str, Any]], path: Path, title: str) -> None:
     plt.close(fig)
 
 
-class _OneLineParser(argparse.ArgumentParser):
-    """Bad input: one line (``prog: error: ...``) and status 2, without argparse's usage block."""
-
-    def error(self, message: str) -> NoReturn:
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        sys.exit(2)
-
-
 def main(argv: list[str] | None = None) -> int:
-    p = _OneLineParser(prog="python -m mwomr.tools.studies.flood_bustime",
-                                description="A flood's cost in bus time on a simulated CAN FD bus.")
+    p = OneLineParser(prog="python -m mwomr.tools.studies.flood_bustime",
+                      description="A flood's cost in bus time on a simulated CAN FD bus.")
     p.add_argument("--duration", type=float, default=1.0, metavar="S", help="simulated time per case [s] (1)")
     p.add_argument("--nominal", type=int, default=1_000_000, metavar="BPS", help="nominal bit rate [bit/s]")
     p.add_argument("--data", type=int, default=5_000_000, metavar="BPS", help="data bit rate [bit/s]")

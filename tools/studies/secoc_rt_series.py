@@ -16,13 +16,14 @@ Figures, not a test: they depend on the machine and on what else runs on it (rec
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
 import tempfile
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
+
+from ..cli.main import OneLineParser
 
 
 def secured_figures(metrics: dict[str, Any]) -> dict[str, Any]:
@@ -88,17 +89,9 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-class _OneLineParser(argparse.ArgumentParser):
-    """Bad input: one line (``prog: error: ...``) and status 2, without argparse's usage block."""
-
-    def error(self, message: str) -> NoReturn:
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        sys.exit(2)
-
-
 def main(argv: list[str] | None = None) -> int:
-    p = _OneLineParser(prog="python -m mwomr.tools.studies.secoc_rt_series",
-                                description="Real-time authenticated HIL runs over udp_multicast (hop limit 0).")
+    p = OneLineParser(prog="python -m mwomr.tools.studies.secoc_rt_series",
+                      description="Real-time authenticated HIL runs over udp_multicast (hop limit 0).")
     p.add_argument("--runs", type=int, default=10, help="runs, one after the other (default 10)")
     p.add_argument("--duration", type=float, default=30.0, metavar="S", help="each run's length [s] (default 30)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",

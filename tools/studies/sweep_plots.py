@@ -31,6 +31,14 @@ def _figure(w: float, h: float) -> Figure:
     return fig
 
 
+def _save(fig: Figure, path: Path | str) -> Path:
+    """Write ``fig`` as a PNG at ``path`` (its folder made), at the house's resolution."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=_DPI)
+    return out
+
+
 def _positive(x: Any) -> np.ndarray:
     a = np.asarray(x, dtype=float)
     out: np.ndarray = a[np.isfinite(a) & (a > 0)]
@@ -98,10 +106,7 @@ def plot_boxes(summary: Mapping[str, Any], path: Path) -> Path:
     n = summary["spec"]["runs"]
     fig.suptitle(f"Monte Carlo sweep: {n} draws per case (boxes: quartiles; whiskers: 5th-95th percentile; "
                  "bar: median)")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=_DPI)
-    return path
+    return _save(fig, path)
 
 
 def _edge() -> list[Any]:
@@ -166,7 +171,4 @@ def plot_tradeoff(summary: Mapping[str, Any], path: Path) -> Path:
         ax.set_title(controller_label(ctrl))
     fig.suptitle(f"{TITLES.get(tr['case'], tr['case'])}: λ and p/q against tracking error and chattering "
                  "(Section 3.2; marker size grows with λ)")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=_DPI)
-    return path
+    return _save(fig, path)
