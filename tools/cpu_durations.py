@@ -6,13 +6,16 @@ time to mean anything (and a run cut short still leaves what it measured).
         -m "not slow" -n 2 -p no:randomly
     python -m mwomr.tools.slow_tests build/cpu-durations.txt --budget 56 --how "CPU seconds ..."
 
-The CPU time is the test's own process (setup, call and teardown; ``time.process_time``): what a test spends in
-a subprocess or waiting on a clock is not in it. With pytest-xdist each worker appends its own lines.
+The CPU time is the test's own process (setup, call and teardown; ``time.process_time``) plus the CPU of the
+subprocesses it started and waited for (``RUSAGE_CHILDREN``): a test that runs ``python -m mwomr ...`` pays that
+interpreter's start-up and imports, and the quick subset pays them too. Time spent waiting on a clock is not in
+it, nor a child still running when the test ends. With pytest-xdist each worker appends its own lines.
 """
 
 from __future__ import annotations
 
 import os
+import resource
 import time
 from pathlib import Path
 from typing import Any, Generator
@@ -21,6 +24,12 @@ import pytest
 
 _ENV = "MWOMR_CPU_DURATIONS"
 _DEFAULT = "build/cpu-durations.txt"
+
+
+def cpu_s() -> float:
+    """CPU seconds of this process so far, user and system, plus those of its waited-for children."""
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + kids.ru_utime + kids.ru_stime
 
 
 def _path() -> Path:
@@ -35,7 +44,7 @@ def pytest_configure(config: pytest.Config) -> None:
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item: pytest.Item, nextitem: Any) -> Generator[None, None, None]:
-    c0 = time.process_time()
+    c0 = cpu_s()
     yield
     with _path().open("a", encoding="utf-8") as f:
-        f.write(f"{time.process_time() - c0:.4f}s call     {item.nodeid}\n")
+        f.write(f"{cpu_s() - c0:.4f}s call     {item.nodeid}\n")
