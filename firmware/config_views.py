@@ -551,9 +551,10 @@ class LocalizationSection(SectionView, Protocol):
     @property
     def slip_fraction(self) -> float:
         """[1] Slip share kappa of the wheel-speed error std sigma_i = sigma_0 + kappa * |w_i|. Measured in the MuJoCo
-        world (tools/studies/localization_demo.py, slip statistics, 60 s, NTSM): the power over 2 s windows gives
-        sigma = 0.585 rad/s at a mean |w| of 8.4 rad/s (circle) and 0.361 at 5.0 (lateral), kappa = 0.064 and 0.062;
-        over 0.5 s windows half of it. The slip is partly systematic, so the longer window is taken.
+        world (`python -m mwomr.tools.studies.localization_study --duration 60 --cases circle lateral --laws ntsm
+        --slip`: the dead-reckoning runs' slip statistics): the power over 2 s windows gives sigma = 0.588 rad/s at a
+        mean |w| of 8.4 rad/s (circle) and 0.361 at 5.0 (lateral), kappa = 0.064 and 0.062; over 0.5 s windows half
+        of it. The slip is partly systematic, so the longer window is taken.
         """
 
     @property

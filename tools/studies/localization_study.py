@@ -31,6 +31,13 @@ defines steady state):
 ``--transport serial`` sends the ekf run's fixes as the beacon system's packets through a pseudo-terminal, read by
 the HAL's serial receiver (``firmware/beacon_serial.py``), as on the myRIO's UART; ``serial_parser`` then gives what
 the parser counted. One run with the EKF: ``mwomr run --localization ekf`` (docs/localization.md).
+
+With a beacon fault (``--fault``), the EKF run also reports the fault window's figures (:func:`fault_figures`):
+the estimation error in the window and in the 5 s after, when ``LOC_DEAD_RECKONING``, SLOW and STOP came up and
+went. ``--slip`` adds the wheel slip statistics of the dead-reckoning run (:func:`slip_statistics`), the
+measurement behind ``localization.slip_fraction``:
+
+    python -m mwomr.tools.studies.localization_study --duration 60 --cases circle lateral --laws ntsm --slip
 """
 
 from __future__ import annotations
@@ -46,7 +53,7 @@ from typing import Any, Optional, Sequence
 import numpy as np
 
 from ...firmware.config import Config, ConfigError
-from ...firmware.localization import LOC_DEAD_RECKONING, LOC_SLOW
+from ...firmware.localization import LOC_DEAD_RECKONING, LOC_SLOW, LOC_STOP
 from ...firmware.references import make_reference
 from ...firmware.rt.app import assemble, close_hal
 from ...firmware.rt.telemetry import COL, N_COLS
@@ -181,9 +188,10 @@ REF, TRUE, DR, EST = ("xr_m", "yr_m"), ("true_x_m", "true_y_m"), ("x_m", "y_m"),
 
 
 def run_pair(cfg: Config, case: str, law: str, seed: int, duration_s: float, settle_s: float = 5.0,
-             every: int = 10, transport: str = "direct") -> dict[str, Any]:
+             every: int = 10, transport: str = "direct", slip: bool = False) -> dict[str, Any]:
     """Both modes on the same world and seed; the figures of the module docstring and decimated series.
-    ``transport``: the ekf run's fix path (:func:`run_mode`)."""
+    ``transport``: the ekf run's fix path (:func:`run_mode`); ``slip``: add the dead-reckoning run's
+    :func:`slip_statistics` (``slip_*``); a beacon fault in ``cfg`` adds :func:`fault_figures` (``fault_*``)."""
     out: dict[str, Any] = {"case": case, "law": law, "seed": seed, "duration_s": duration_s,
                            "plant": str(cfg.plant.model), "beacon_fault": str(cfg.beacons.fault),
                            "transport": transport}
@@ -209,6 +217,8 @@ def run_pair(cfg: Config, case: str, law: str, seed: int, duration_s: float, set
         out[f"{tag}_own_tracking_ss_rms_m"] = float(np.sqrt(np.mean(_dist(tel, REF, seen)[half] ** 2)))
         series["t_s"] = t[::every]
         series[f"{tag}_true_m"] = e_true[::every]
+        if slip and mode == "dead_reckoning":
+            out.update(slip_from_telemetry(cfg, tel))
         if mode == "ekf":
             e_est = _dist(tel, EST, TRUE)
             e_drift = _dist(tel, DR, TRUE)
@@ -231,6 +241,10 @@ def run_pair(cfg: Config, case: str, law: str, seed: int, duration_s: float, set
             bus = getattr(loop.hal, "bus_fixes", None)
             if bus is not None:  # the can transport: the beacon frames the CAN HAL checked and queued
                 out["can_fixes"] = bus.stats()
+            if str(cfg.beacons.fault) != "none":
+                b = cfg.beacons
+                out.update(fault_figures(t, e_est, lf, float(b.fault_start_s), float(b.fault_duration_s),
+                                         2.0 * fix_std))
             series["ekf_est_m"] = e_est[::every]
             series["ekf_drift_m"] = e_drift[::every]
             series["ekf_pos_std_m"] = tel[::every, COL["loc_pos_std_m"]]
@@ -240,6 +254,83 @@ def run_pair(cfg: Config, case: str, law: str, seed: int, duration_s: float, set
     out["ekf_true_max_over_2_beacon_std"] = out["ekf_true_max_after_settle_m"] / (2.0 * beacon_std)
     out["series"] = series
     return out
+
+
+def fault_figures(ts: np.ndarray, e: np.ndarray, flags: np.ndarray, start_s: float, duration_s: float,
+                  bound_m: float) -> dict[str, Any]:
+    """The beacon fault window [``start_s``, ``start_s + duration_s``) of an EKF run: the estimation error ``e``
+    [m] at its largest in the window and in the 5 s after, when ``LOC_DEAD_RECKONING`` came up and went, when SLOW
+    and STOP were first requested, and from when the error stayed under ``bound_m`` [m] (``ts`` [s], ``flags``:
+    the telemetry's ``loc_flags``)."""
+    t0, t1 = start_s, start_s + duration_s
+    inside = (ts >= t0) & (ts < t1)
+    after = (ts >= t1) & (ts < t1 + 5.0)
+    dr = (flags & LOC_DEAD_RECKONING) > 0
+    on = ts[(ts >= t0) & dr]
+    off = ts[(ts >= t1) & ~dr]
+    above = ts[(ts >= t1) & (e > bound_m)]
+    slow = ts[(ts >= t0) & ((flags & LOC_SLOW) > 0)]
+    stop = ts[(ts >= t0) & ((flags & LOC_STOP) > 0)]
+    return {
+        "fault_slow_from_s": float(slow[0]) if slow.size else None,
+        "fault_stop_from_s": float(stop[0]) if stop.size else None,
+        "fault_ekf_est_max_in_window_m": float(e[inside].max()) if inside.any() else None,
+        "fault_ekf_est_max_5s_after_m": float(e[after].max()) if after.any() else None,
+        "fault_dead_reckoning_from_s": float(on[0]) if on.size else None,
+        "fault_dead_reckoning_until_s": float(off[0]) if off.size else None,
+        "fault_error_under_bound_from_s": float(above[-1]) if above.size else t1,
+        "stop_share": float(np.mean((flags & LOC_STOP) > 0)),
+    }
+
+
+def slip_statistics(cfg: Config, w_used: np.ndarray, true_pose: np.ndarray,
+                    windows_s: Sequence[float] = (0.125, 0.5, 2.0)) -> dict[str, Any]:
+    """The wheel-speed error as the EKF's process-noise model states it, measured on the world.
+
+    Per cycle, the speeds the dead reckoning integrates (``w_used``, n x 4 [rad/s]: the trapezoid's mean) minus
+    the speeds that, through eq. 5, give the world's true motion over that cycle (``true_pose``, n x 3; 4/r h^-1 at
+    the mid heading); the null-space component [1, 1, -1, -1], which moves nothing, removed (so the mean square of
+    a wheel's error is 3/4 of it for independent errors: scaled back by 4/3). The model's quantity is the
+    low-frequency power S = 2 tau sigma^2 [rad^2/s]: measured as L * E[mean over L ^ 2] over windows of L seconds
+    (the mean included: a systematic slip is what the filter must cover between fixes). Reported with the mean
+    |wheel speed| and the sigma that S gives at the configured ``localization.slip_correlation_s``.
+    """
+    T = float(cfg.loop.period_s)
+    r, ab = float(cfg.robot.r_m), float(cfg.robot.a_m) + float(cfg.robot.b_m)
+    d = np.diff(true_pose, axis=0)
+    psi_mid = true_pose[:-1, 2] + 0.5 * d[:, 2]
+    s, c = np.sin(psi_mid), np.cos(psi_mid)
+    A, C = s + c, c - s
+    vx, vy, wz = d[:, 0] / T, d[:, 1] / T, d[:, 2] / T * ab
+    p13, p24 = -A * vx + C * vy, C * vx + A * vy
+    w_eff = np.stack([p13 + wz, p24 - wz, p13 - wz, p24 + wz], axis=1) / r
+    res = w_used[1:] - w_eff
+    nul = np.array([1.0, 1.0, -1.0, -1.0])
+    res = res - np.outer(res @ nul / 4.0, nul)
+    skip = int(round(1.0 / T))  # the start-up second (the robot at rest, the law's first transient)
+    res = res[skip:]
+    out: dict[str, Any] = {"slip_mean_abs_wheel_speed_rad_s": float(np.mean(np.abs(w_used[skip:])))}
+    tau = float(cfg.localization.slip_correlation_s)
+    for L in windows_s:
+        nb = int(round(L / T))
+        m = res[: (len(res) // nb) * nb].reshape(-1, nb, 4).mean(axis=1)
+        S = L * float(np.mean(m ** 2)) * 4.0 / 3.0
+        out[f"slip_S_{L:g}s_rad2_s"] = S
+        out[f"slip_sigma_{L:g}s_rad_s"] = math.sqrt(S / (2.0 * tau))
+    lc = cfg.localization
+    sig_model = float(lc.wheel_speed_noise_rad_s) + float(lc.slip_fraction) * out["slip_mean_abs_wheel_speed_rad_s"]
+    out["slip_sigma_model_rad_s"] = sig_model
+    return out
+
+
+def slip_from_telemetry(cfg: Config, tel: np.ndarray) -> dict[str, Any]:
+    """:func:`slip_statistics` of one run's telemetry (one row per cycle): the speeds its dead reckoning
+    integrated (the trapezoid of this cycle's and the last cycle's estimated speeds, zero before the first) and the
+    world's true pose read in the same cycle."""
+    w = tel[:, [COL[f"w{j}_rad_s"] for j in range(1, 5)]]
+    prev = np.vstack([np.zeros((1, 4)), w[:-1]])
+    true_pose = tel[:, [COL["true_x_m"], COL["true_y_m"], COL["true_psi_rad"]]]
+    return slip_statistics(cfg, 0.5 * (w + prev), true_pose)
 
 
 def along_track_bins(tel: np.ndarray, bin_s: float) -> list[dict[str, float]]:
@@ -286,6 +377,34 @@ def table(results: list[dict[str, Any]], fix_std: float, beacon_std: float) -> s
                  f"sees (ss); 2 x fix noise = {2e3 * fix_std:.1f} mm, "
                  f"2 x beacon noise = {2e3 * beacon_std:.1f} mm")
     return "\n".join(lines)
+
+
+def _s(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
+def extra_lines(r: dict[str, Any], tau_s: float) -> list[str]:
+    """The optional figures of one pair, a line each: the serial parser's counts, the fault window
+    (:func:`fault_figures`), the slip statistics (:func:`slip_statistics`, ``tau_s`` the configured correlation
+    time)."""
+    out = []
+    if "serial_parser" in r:
+        out.append(f"serial parser {r['serial_parser']}")
+    if "fault_error_under_bound_from_s" in r:
+        inside, after = r["fault_ekf_est_max_in_window_m"], r["fault_ekf_est_max_5s_after_m"]
+        out.append(f"fault {r['beacon_fault']}: EKF estimation error max "
+                   f"{'-' if inside is None else f'{1e3 * inside:.1f}'} mm in the window, "
+                   f"{'-' if after is None else f'{1e3 * after:.1f}'} mm in the 5 s after; LOC_DEAD_RECKONING "
+                   f"from {_s(r['fault_dead_reckoning_from_s'])} s to {_s(r['fault_dead_reckoning_until_s'])} s; "
+                   f"under 2 x fix noise from {r['fault_error_under_bound_from_s']:.2f} s; SLOW from "
+                   f"{_s(r['fault_slow_from_s'])} s, STOP from {_s(r['fault_stop_from_s'])} s ({r['slow_share']:.1%}"
+                   f" and {r['stop_share']:.1%} of the run)")
+    if "slip_sigma_model_rad_s" in r:
+        out.append(f"slip (dead-reckoning run): mean |w| {r['slip_mean_abs_wheel_speed_rad_s']:.2f} rad/s; sigma at "
+                   f"tau = {tau_s:g} s from S over 0.125/0.5/2 s windows: {r['slip_sigma_0.125s_rad_s']:.3f} / "
+                   f"{r['slip_sigma_0.5s_rad_s']:.3f} / {r['slip_sigma_2s_rad_s']:.3f} rad/s; the model's "
+                   f"{r['slip_sigma_model_rad_s']:.3f} rad/s")
+    return out
 
 
 def plot(results: list[dict[str, Any]], path: Path, fix_std: float, beacon_std: float) -> None:
@@ -342,6 +461,9 @@ def main(argv: Optional[list[str]] = None) -> int:
                         "path); both modes run on the same HAL")
     p.add_argument("--plot", type=Path, default=None, help="write the error-over-time figure here (PNG)")
     p.add_argument("--json", type=Path, default=None, help="write the figures here (without the series)")
+    p.add_argument("--slip", action="store_true",
+                   help="add the wheel slip statistics of each dead-reckoning run (slip_statistics): the "
+                        "measurement behind localization.slip_fraction")
     p.add_argument("--bins", type=float, default=None, metavar="S",
                    help="instead of the pairs: one ekf run per case and law, its true error along and across the "
                         "path per S seconds (along_track_bins)")
@@ -389,15 +511,16 @@ def main(argv: Optional[list[str]] = None) -> int:
     for case in args.cases:
         for law in args.laws:
             for seed in range(args.seeds):
-                r = run_pair(cfg, case, law, seed, args.duration, args.settle, transport=args.transport)
+                r = run_pair(cfg, case, law, seed, args.duration, args.settle, transport=args.transport,
+                             slip=args.slip)
                 results.append(r)
                 print(f"{case} {law} seed {seed}: DR true ss {1e3 * r['dr_true_ss_rms_m']:.2f} mm, EKF true ss "
                       f"{1e3 * r['ekf_true_ss_rms_m']:.2f} mm (x{r['true_ss_ratio_ekf_over_dr']:.3f}); "
                       f"{r['dr_wall_s'] + r['ekf_wall_s']:.1f} s wall", file=sys.stderr, flush=True)
     print(table(results, fix_std, beacon_std))
     for r in results:
-        if "serial_parser" in r:
-            print(f"{r['case']} {r['law']} seed {r['seed']}: serial parser {r['serial_parser']}")
+        for line in extra_lines(r, float(cfg.localization.slip_correlation_s)):
+            print(f"{r['case']} {r['law']} seed {r['seed']}: {line}")
     if args.plot is not None:
         plot(results, args.plot, fix_std, beacon_std)
     if args.json is not None:
