@@ -22,14 +22,18 @@ case "$job" in
         echo "== installing mwomr[test,cluster] (editable)"
         .venv/bin/python -m pip install --disable-pip-version-check -q -e '.[test,cluster]'
         if [ "${1:-}" = --refresh-slow ]; then
-            # The quick subset's slow list from measured durations (tools/slow_tests.py): every test not marked
-            # slow in its own file, one process (durations of a shared worker mislead), at nice 19 beside others.
+            # The quick subset's slow list from measured CPU seconds (tools/cpu_durations.py: each test's own and
+            # its waited-for subprocesses', which the load does not inflate as it does wall time; then
+            # tools/slow_tests.py): every test not marked slow in its own file, one process, at nice 19.
             shift
             mkdir -p build
-            echo "== measuring durations into build/durations.txt (one process, nice 19; load: $(cut -d' ' -f1-3 /proc/loadavg))"
-            MWOMR_SLOW_LIST=off nice -n 19 .venv/bin/python -m pytest -m "not slow" -p no:xdist -q \
-                --durations=0 --durations-min=0 >build/durations.txt 2>&1 || true
-            exec .venv/bin/python -m mwomr.tools.slow_tests build/durations.txt "$@"
+            load=$(cut -d' ' -f1-3 /proc/loadavg)
+            echo "== measuring CPU seconds into build/cpu-durations.txt (one process, nice 19; load: $load)"
+            CI=true MWOMR_SLOW_LIST=off MWOMR_CPU_DURATIONS=build/cpu-durations.txt nice -n 19 .venv/bin/python \
+                -m pytest -m "not slow" -p no:xdist -p no:randomly -p mwomr.tools.cpu_durations -q \
+                >build/durations.txt 2>&1 || true
+            exec .venv/bin/python -m mwomr.tools.slow_tests build/cpu-durations.txt \
+                --how "CPU seconds, own and waited-for subprocesses', one process, nice 19, load $load" "$@"
         fi
         # Both cores by default (pytest-xdist): MWOMR_TEST_WORKERS=1 runs the suite in one process, and an
         # explicit -n/--numprocesses or -p no:xdist given here wins.
