@@ -82,8 +82,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("durations", type=Path, help="the output of pytest --durations=0 (with -vv or -q)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--threshold", type=float, help="seconds: at or above it a test is slow")
-    g.add_argument("--budget", type=float, default=60.0,
-                   help="seconds the quick subset may sum to in the measurement (default 60)")
+    g.add_argument("--budget", type=float, default=40.0,
+                   help="seconds the quick subset may sum to in the measurement (default 40: CPU seconds of a loaded "
+                        "one-process run, docs/testing.md)")
     p.add_argument("--out", type=Path, default=SLOW_LIST, help="the list to write (default tests/slow_tests.txt)")
     p.add_argument("--check", action="store_true", help="write nothing; exit 1 when the list differs")
     p.add_argument("--how", default="wall seconds of one process, at the load of that measurement",
