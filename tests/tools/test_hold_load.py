@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from mwomr.tools.hold_load import loops_needed
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -26,6 +28,13 @@ def test_returns_the_commands_status_and_logs_busy_loops(tmp_path: Path) -> None
     assert len(rows) >= 3
     assert all(int(row.split(",")[2]) >= 0 and float(row.split(",")[1]) >= 0 for row in rows[1:])
     assert "1-min load average median" in r.stderr
+    # With nothing else runnable, it starts busy loops to make up the load; where other work already holds the
+    # load at 2 or more (a shared machine), starting none is right, and this part cannot be checked here.
+    loops = max(int(row.split(",")[2]) for row in rows[1:])
+    others = min(float(row.split(",")[1]) for row in rows[1:])
+    if loops == 0 and others >= 1.5:
+        pytest.skip(f"the machine's own load ({others:.1f}) already holds --load 2: no busy loops were needed")
+    assert loops >= 1
 
 
 def test_loops_make_up_the_difference_and_never_go_negative() -> None:

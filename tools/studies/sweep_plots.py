@@ -8,9 +8,12 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 from ..runs.plots import controller_label
 
@@ -19,7 +22,7 @@ _COLOURS = {"ntsm": "C0", "csm": "C1", "ntsm-smooth": "C2"}
 _DPI = 120
 
 
-def _figure(w: float, h: float):
+def _figure(w: float, h: float) -> Figure:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -28,9 +31,18 @@ def _figure(w: float, h: float):
     return fig
 
 
+def _save(fig: Figure, path: Path | str) -> Path:
+    """Write ``fig`` as a PNG at ``path`` (its folder made), at the house's resolution."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=_DPI)
+    return out
+
+
 def _positive(x: Any) -> np.ndarray:
     a = np.asarray(x, dtype=float)
-    return a[np.isfinite(a) & (a > 0)]
+    out: np.ndarray = a[np.isfinite(a) & (a > 0)]
+    return out
 
 
 def _plain_ticks(ax: Any, log: bool) -> None:
@@ -94,10 +106,7 @@ def plot_boxes(summary: Mapping[str, Any], path: Path) -> Path:
     n = summary["spec"]["runs"]
     fig.suptitle(f"Monte Carlo sweep: {n} draws per case (boxes: quartiles; whiskers: 5th-95th percentile; "
                  "bar: median)")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=_DPI)
-    return path
+    return _save(fig, path)
 
 
 def _edge() -> list[Any]:
@@ -162,7 +171,4 @@ def plot_tradeoff(summary: Mapping[str, Any], path: Path) -> Path:
         ax.set_title(controller_label(ctrl))
     fig.suptitle(f"{TITLES.get(tr['case'], tr['case'])}: λ and p/q against tracking error and chattering "
                  "(Section 3.2; marker size grows with λ)")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=_DPI)
-    return path
+    return _save(fig, path)
