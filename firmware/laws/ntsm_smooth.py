@@ -189,20 +189,8 @@ def ntsm_smooth_law(
     g: NtsmSmoothGains,
     out: MutableSequence[float],
 ) -> None:
-    """Evaluate the smooth NTSM law. Arguments and output layout as :func:`~mwomr.firmware.laws.ntsm.ntsm_law`.
-
-    Parameters
-    ----------
-    pose : sequence of 3 float
-        Estimated pose Q = [x m, y m, psi rad] (dead reckoning).
-    wheel_speed : sequence of 4 float
-        Estimated wheel speeds theta_dot [rad/s], in :class:`~mwomr.firmware.kinematics.Wheel` order.
-    ref : sequence of 9 float
-        [Q_r, Q_r_dot, Q_r_ddot] in SI units.
-    g : NtsmSmoothGains
-    out : mutable sequence of float, length >= OUT_LEN
-        Receives v [V] in [0:4], s in [4:7], e in [7:10], e_dot in [10:13] (see ``common``).
-    """
+    """Evaluate the smooth NTSM law: the arguments (``g`` an :class:`NtsmSmoothGains`) and the output layout are
+    :func:`~mwomr.firmware.laws.ntsm.ntsm_law`'s, documented there once."""
     s1, s2, s3, a1, a2, a3 = ntsm_core(pose, wheel_speed, ref, g, out)
     ad1, ad2, ad3 = abs(out[10]), abs(out[11]), abs(out[12])
 

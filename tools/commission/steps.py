@@ -119,7 +119,7 @@ def _limits(ctx: StepContext) -> StepResult:
     rob = ctx.cfg.robot
     lim = drive_limits(float(rob.J0_Vs2_per_rad), float(rob.b0_Vs_per_rad), float(ctx.cfg.drive.supply_voltage_V),
                        g.reserve_V, float(ctx.options.get("drive_margin", 0.05)))
-    over = {"limits": {"max_wheel_speed_rad_s": lim.max_wheel_speed_rad_s,
+    over: dict[str, dict[str, Any]] = {"limits": {"max_wheel_speed_rad_s": lim.max_wheel_speed_rad_s,
                        "max_wheel_accel_rad_s2": lim.max_wheel_accel_rad_s2,
                        "voltage_reserve_V": lim.voltage_reserve_V}}
     choice = ctx.options.get("infeasible")

@@ -126,7 +126,7 @@ DEFAULT_WORLD: World = (None, None)
 def _one(job: tuple[str, str, int, dict[str, Any] | None] | tuple[str, str, int, dict[str, Any] | None, World]
          ) -> dict[str, Any]:
     case, controller, seed, overrides = job[:4]
-    config, plant = job[4] if len(job) > 4 else DEFAULT_WORLD  # type: ignore[misc]
+    config, plant = job[4] if len(job) > 4 else DEFAULT_WORLD
     cfg = load_full_config(None) if config is None and plant is None else load_host_config(
         None if config is None else Path(config), plant)
     if overrides:
@@ -163,6 +163,8 @@ def _edot_noise(job: tuple[str, str, int]) -> list[float]:
     case, controller, seed = job
     cfg = load_full_config(None)
     tel = run_case(cfg, case, controller, seed=seed).telemetry
+    if tel is None:  # pragma: no cover - a 15 s run is far within KEEP_TELEMETRY_MAX_ROWS
+        raise RuntimeError(f"{case}/{controller} seed {seed}: no telemetry kept")
     r4, ab = 0.25 * float(cfg.robot.r_m), float(cfg.robot.a_m + cfg.robot.b_m)
 
     def qdot(psi_col: str, w_prefix: str) -> np.ndarray:
