@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import json
+import math
 import statistics
 import sys
 from math import copysign, sqrt
@@ -28,6 +29,7 @@ from typing import Any, Callable, MutableSequence, Sequence
 
 from ...firmware.laws import LAWS, StatefulLaw
 from ...firmware.laws.common import mix_and_compensate, tracking_errors
+from ...firmware.laws.gains import NtsmGains
 from ...firmware.laws.ntsm_smooth import NtsmSmoothGains
 from ...host_sim.batch import process_context
 from ..runs.config import load_full_config, load_host_config
@@ -118,6 +120,10 @@ CANDIDATES: dict[str, tuple[str, dict[str, float]]] = {
 # --- running -----------------------------------------------------------------------------------------------------
 
 
+#: ``check --null-scale K`` runs NTSM a second time with its switching gain B scaled by K under this name: a change
+#: that leaves the law as it is, to show how far the per-seed error ratio moves for a reason that is not the law's.
+NULL_PREFIX = "ntsm@Bx"
+
 #: A world to run in: (--config file or None, --plant or None). The default world is the configuration's own.
 World = tuple[str | None, str | None]
 DEFAULT_WORLD: World = (None, None)
@@ -132,14 +138,43 @@ def _one(job: tuple[str, str, int, dict[str, Any] | None] | tuple[str, str, int,
     if overrides:
         cfg = cfg.replace(overrides)
     law: str | _Candidate = controller
-    if controller in CANDIDATES and controller not in LAWS:
+    if controller.startswith(NULL_PREFIX):  # NTSM itself, its switching gain scaled: the null comparison
+        k = float(controller[len(NULL_PREFIX):])
+        g = NtsmGains(cfg)  # B as the law resolves it (the configuration may say "auto")
+        cfg = cfg.replace({"ntsm": {"B_xy_V": k * g.B1, "B_psi_V_per_m": k * g.B3}})
+        law = "ntsm"
+    elif controller in CANDIDATES and controller not in LAWS:
         kind, opt = CANDIDATES[controller]
         law = _Candidate(controller, cfg, kind, **opt)  # a law object: the registry stays as it is
-    m = run_case(cfg, case, law, seed=seed).metrics
+    result = run_case(cfg, case, law, seed=seed)
+    m = result.metrics
     tr = m.get("truth") or {}
     return {"case": case, "controller": controller, "seed": seed, "final_state": m["final_state"],
             "position_m": m["steady_state_position_rms_m"], "true_position_m": tr.get("steady_state_position_rms_m"),
+            "true_psi_rad": (tr.get("steady_state_rms") or {}).get("psi_rad"),
+            "drift_m": tr.get("dead_reckoning_drift_m"),
+            "rotation_overcount": None if result.telemetry is None else rotation_overcount(result.telemetry, cfg),
             "tv_per_s": m["control_tv_per_s"], "saturated": m["saturated_fraction"]}
+
+
+def rotation_overcount(tel: Any, cfg: Any) -> float | None:
+    """How much more the wheels turned than the body did, in yaw, over the run: the yaw that eq. 5 gives from the
+    plant's true wheel speeds (nominal h, no odometry scale), over the true yaw travelled, minus 1. The dead
+    reckoning's heading drifts by (1 + this) x odometry.rotation_scale - 1 of the yaw travelled. None without
+    truth or without yaw travel (under 0.1 rad)."""
+    import numpy as np
+
+    from ...firmware.rt.telemetry import COL
+
+    tw = tel[:, [COL[f"true_w{i}_rad_s"] for i in range(1, 5)]]
+    t = tel[:, COL["t_s"]]
+    psi = np.unwrap(tel[:, COL["true_psi_rad"]])
+    if not (np.isfinite(tw).all() and np.isfinite(psi).all()) or abs(psi[-1] - psi[0]) < 0.1:
+        return None
+    r4_ab = 0.25 * float(cfg.robot.r_m) / float(cfg.robot.a_m + cfg.robot.b_m)
+    yaw_rate = r4_ab * (tw[:, 0] - tw[:, 1] - tw[:, 2] + tw[:, 3])  # eq. 5's third row [rad/s]
+    wheels = float(np.sum(yaw_rate[1:] * np.diff(t)))
+    return wheels / float(psi[-1] - psi[0]) - 1.0
 
 
 def run_jobs(jobs: Sequence[Any], workers: int,
@@ -204,37 +239,70 @@ def noise(seeds: int, workers: int, progress: Callable[[int, int], None] | None 
 
 def check(seeds: int, workers: int, progress: Callable[[int, int], None] | None = None,
           world: World = DEFAULT_WORLD, laws: Sequence[str] = ("ntsm", "csm", "ntsm-smooth"),
-          first_seed: int = 0) -> dict[str, Any]:
+          first_seed: int = 0, null_scale: float | None = None) -> dict[str, Any]:
     """The done-when figures over seeds first_seed..first_seed+seeds-1 (see the module docstring), in ``world``
-    (a commissioned file and the MuJoCo plant: ``--config robot.toml --plant mujoco``)."""
+    (a commissioned file and the MuJoCo plant: ``--config robot.toml --plant mujoco``). ``null_scale`` K also runs
+    NTSM with B x K (:data:`NULL_PREFIX`) and reports its ratios to NTSM beside ntsm-smooth's."""
     seed_list = list(range(first_seed, first_seed + seeds))
-    jobs = [(c, law, s, None, world) for c in CASES for law in laws for s in seed_list]
+    names = list(laws) + ([f"{NULL_PREFIX}{null_scale:g}"] if null_scale is not None else [])
+    jobs = [(c, law, s, None, world) for c in CASES for law in names for s in seed_list]
     rows = run_jobs(jobs, workers, progress)
-    res: dict[str, Any] = {"seeds": seed_list, "world": {"config": world[0], "plant": world[1]}, "cases": {}}
+    res: dict[str, Any] = {"seeds": seed_list, "world": {"config": world[0], "plant": world[1]}, "cases": {},
+                           "null": names[-1] if null_scale is not None else None}
     for case in CASES:
-        by = {law: {r["seed"]: r for r in rows if r["case"] == case and r["controller"] == law}
-              for law in laws}
-        tv = [by["ntsm-smooth"][s]["tv_per_s"] / by["ntsm"][s]["tv_per_s"] for s in seed_list]
-        err = [by["ntsm-smooth"][s]["position_m"] / by["ntsm"][s]["position_m"] for s in seed_list]
-        terr = [by["ntsm-smooth"][s]["true_position_m"] / by["ntsm"][s]["true_position_m"] for s in seed_list]
-        mean = {law: {k: statistics.fmean(r[k] for r in by[law].values())
-                      for k in ("position_m", "true_position_m", "tv_per_s", "saturated")} for law in by}
-        res["cases"][case] = {
-            "mean": mean,
-            "tv_ratio_per_seed": tv, "error_ratio_per_seed": err, "true_error_ratio_per_seed": terr,
-            "tv_ratio_worst_seed": max(tv),
-            "tv_ratio_of_means": mean["ntsm-smooth"]["tv_per_s"] / mean["ntsm"]["tv_per_s"],
-            "error_ratio_worst_seed": max(err),
-            "error_ratio_of_means": mean["ntsm-smooth"]["position_m"] / mean["ntsm"]["position_m"],
-            "true_error_ratio_worst_seed": max(terr),
-            "true_error_ratio_of_means": mean["ntsm-smooth"]["true_position_m"] / mean["ntsm"]["true_position_m"],
-            "faults": {law: sum(r["final_state"] != "STOPPED" for r in by[law].values()) for law in by},
-            # True pose first (the plant knows it); the dead-reckoned ratio is reported beside, not judged: on the
-            # ideal plant both laws hold their own estimate to a few um, under one encoder count of wheel rim
-            # (2 pi r / counts_per_rev = 77 um), where the ratio is the quantisation's, 0.8-1.9 from seed to seed.
-            "met": max(tv) <= 0.2 and max(terr) <= 1.5,
-        }
+        by = {law: {r["seed"]: r for r in rows if r["case"] == case and r["controller"] == law} for law in names}
+        res["cases"][case] = _case_summary(by, seed_list, res["null"])
     return res
+
+
+#: The promise's bounds (issue 21): TV <= 0.2 x NTSM's at <= 1.5 x its steady error.
+TV_BOUND, ERROR_BOUND = 0.2, 1.5
+
+
+def _case_summary(by: dict[str, dict[int, dict[str, Any]]], seed_list: Sequence[int],
+                  null: str | None) -> dict[str, Any]:
+    """One case's ratios to NTSM: per seed, the worst seed, of the means, and the paired statistic."""
+    from ..runs.claims import bootstrap_median_ci
+
+    def ratios(law: str, key: str) -> list[float]:
+        return [by[law][s][key] / by["ntsm"][s][key] for s in seed_list]
+
+    tv, err, terr = (ratios("ntsm-smooth", k) for k in ("tv_per_s", "position_m", "true_position_m"))
+    mean = {law: {k: statistics.fmean(r[k] for r in by[law].values())
+                  for k in ("position_m", "true_position_m", "tv_per_s", "saturated")} for law in by}
+    med, lo, hi = bootstrap_median_ci(terr)
+    out: dict[str, Any] = {
+        "mean": mean,
+        "tv_ratio_per_seed": tv, "error_ratio_per_seed": err, "true_error_ratio_per_seed": terr,
+        "tv_ratio_worst_seed": max(tv),
+        "tv_ratio_of_means": mean["ntsm-smooth"]["tv_per_s"] / mean["ntsm"]["tv_per_s"],
+        "error_ratio_worst_seed": max(err),
+        "error_ratio_of_means": mean["ntsm-smooth"]["position_m"] / mean["ntsm"]["position_m"],
+        "true_error_ratio_worst_seed": max(terr),
+        "true_error_ratio_of_means": mean["ntsm-smooth"]["true_position_m"] / mean["ntsm"]["true_position_m"],
+        # The paired statistic of issue 21 (the claims' own): the median per-seed ratio, its bootstrap 95 %
+        # interval, and the share of seeds within the bound.
+        "true_error_ratio_median_ci": [med, lo, hi],
+        "true_error_share_within": sum(x <= ERROR_BOUND for x in terr) / len(terr),
+        # Per seed, what the true error is made of: the dead reckoning's drift (final |true - estimated
+        # position|) and the true heading's steady RMS, for NTSM and ntsm-smooth.
+        "drift_m_per_seed": {law: [by[law][s]["drift_m"] for s in seed_list] for law in ("ntsm", "ntsm-smooth")},
+        "true_psi_rad_per_seed": {law: [by[law][s]["true_psi_rad"] for s in seed_list]
+                                  for law in ("ntsm", "ntsm-smooth")},
+        "rotation_overcount_per_seed": {law: [by[law][s]["rotation_overcount"] for s in seed_list] for law in by},
+        "faults": {law: sum(r["final_state"] != "STOPPED" for r in by[law].values()) for law in by},
+        # True pose first (the plant knows it); the dead-reckoned ratio is reported beside, not judged: on the
+        # ideal plant both laws hold their own estimate to a few um, under one encoder count of wheel rim
+        # (2 pi r / counts_per_rev = 77 um), where the ratio is the quantisation's, 0.8-1.9 from seed to seed.
+        "met": max(tv) <= TV_BOUND and max(terr) <= ERROR_BOUND,
+        "met_paired": max(tv) <= TV_BOUND and hi <= ERROR_BOUND,
+    }
+    if null is not None:
+        nerr = ratios(null, "true_position_m")
+        out["null_true_error_ratio_per_seed"] = nerr
+        out["null_true_error_ratio_worst_seed"] = max(nerr)
+        out["null_true_error_ratio_median_ci"] = list(bootstrap_median_ci(nerr))
+    return out
 
 
 def candidates(seeds: int, workers: int, progress: Callable[[int, int], None] | None = None,
@@ -261,6 +329,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--config", help="check: a configuration file (a commissioned robot.toml) for every run")
     p.add_argument("--plant", choices=("ideal", "mujoco"), help="check: the world (default the configuration's)")
     p.add_argument("--laws", default="ntsm,csm,ntsm-smooth", help="check: the laws run (ntsm and ntsm-smooth at least)")
+    p.add_argument("--null-scale", type=float, metavar="K",
+                   help="check: also run NTSM with its B x K (0 < K), the same law: its per-seed ratios to NTSM beside")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--json", action="store_true")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
@@ -286,7 +356,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             p.error(f"--laws {a.laws}: must name ntsm and ntsm-smooth, of {', '.join(LAWS)}")
         if a.seeds < 1 or a.first_seed < 0:
             p.error(f"--seeds {a.seeds} --first-seed {a.first_seed}: at least one seed, from 0")
-        res = check(a.seeds, a.workers, prog, (a.config, a.plant), laws, a.first_seed)
+        if a.null_scale is not None and not 0.0 < a.null_scale < 10.0:
+            p.error(f"--null-scale {a.null_scale}: a factor in (0, 10)")
+        res = check(a.seeds, a.workers, prog, (a.config, a.plant), laws, a.first_seed, a.null_scale)
     elif a.what == "noise":
         res = noise(a.seeds, a.workers, prog)
     else:
@@ -314,6 +386,24 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"means {r['error_ratio_of_means']:.3f}; true error worst seed "
                   f"{r['true_error_ratio_worst_seed']:.3f}, of means {r['true_error_ratio_of_means']:.3f});"
                   f" faults {r['faults']}; done-when {'met' if r['met'] else 'NOT met'}")
+            med, lo, hi = r["true_error_ratio_median_ci"]
+            print(f"  paired: true error ratio median {med:.3f} (95 % interval {lo:.3f}-{hi:.3f}), within "
+                  f"{ERROR_BOUND} on {100 * r['true_error_share_within']:.0f} % of seeds; paired verdict "
+                  f"{'met' if r['met_paired'] else 'NOT met'}")
+            if res["null"] is not None:
+                nm, nlo, nhi = r["null_true_error_ratio_median_ci"]
+                print(f"  null ({res['null']} / NTSM, the same law): true error ratio worst seed "
+                      f"{r['null_true_error_ratio_worst_seed']:.3f}, median {nm:.3f} ({nlo:.3f}-{nhi:.3f}); per seed "
+                      + ", ".join(f"{sd}: {x:.2f}" for sd, x in zip(res["seeds"], r["null_true_error_ratio_per_seed"])))
+            dn, ds = r["drift_m_per_seed"]["ntsm"], r["drift_m_per_seed"]["ntsm-smooth"]
+            pn, ps = r["true_psi_rad_per_seed"]["ntsm"], r["true_psi_rad_per_seed"]["ntsm-smooth"]
+            print("  per seed, NTSM / ntsm-smooth: dead-reckoning drift [mm], true heading RMS [deg]: " + ", ".join(
+                f"{sd}: {1e3 * a_:.2f}/{1e3 * b_:.2f}, {math.degrees(c_):.3f}/{math.degrees(d_):.3f}"
+                for sd, a_, b_, c_, d_ in zip(res["seeds"], dn, ds, pn, ps)))
+            oc = r["rotation_overcount_per_seed"]
+            if all(x is not None for v in oc.values() for x in v):
+                print("  per seed, the wheels' yaw over the body's, minus 1 [%], " + " / ".join(oc) + ": " + ", ".join(
+                    f"{sd}: " + "/".join(f"{100 * oc[law][i]:.3f}" for law in oc) for i, sd in enumerate(res["seeds"])))
             print("  per seed (TV ratio, true error ratio, dead-reckoned error ratio): " + ", ".join(
                 f"{sd}: {t:.3f}/{te:.2f}/{e:.2f}" for sd, t, te, e in zip(
                     res["seeds"], r["tv_ratio_per_seed"], r["true_error_ratio_per_seed"], r["error_ratio_per_seed"])))
