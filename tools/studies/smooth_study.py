@@ -153,8 +153,23 @@ def _one(job: tuple[str, str, int, dict[str, Any] | None] | tuple[str, str, int,
             "position_m": m["steady_state_position_rms_m"], "true_position_m": tr.get("steady_state_position_rms_m"),
             "true_psi_rad": (tr.get("steady_state_rms") or {}).get("psi_rad"),
             "drift_m": tr.get("dead_reckoning_drift_m"),
+            "drift_rms_m": None if result.telemetry is None else drift_rms(result.telemetry),
             "rotation_overcount": None if result.telemetry is None else rotation_overcount(result.telemetry, cfg),
             "tv_per_s": m["control_tv_per_s"], "saturated": m["saturated_fraction"]}
+
+
+def drift_rms(tel: Any) -> float | None:
+    """RMS over the last half of the run (the steady window of ``steady_state_position_rms_m``) of the distance
+    between the true and the dead-reckoned position [m]: the part of the true error the law does not see. None
+    without truth."""
+    import numpy as np
+
+    from ...firmware.rt.telemetry import COL
+
+    t = tel[:, COL["t_s"]]
+    half = t >= t[0] + 0.5 * (t[-1] - t[0])  # metrics' last half, to the row
+    d = np.hypot(tel[half, COL["true_x_m"]] - tel[half, COL["x_m"]], tel[half, COL["true_y_m"]] - tel[half, COL["y_m"]])
+    return float(np.sqrt(np.mean(d * d))) if d.size and np.isfinite(d).all() else None
 
 
 def rotation_overcount(tel: Any, cfg: Any) -> float | None:
@@ -284,9 +299,10 @@ def _case_summary(by: dict[str, dict[int, dict[str, Any]]], seed_list: Sequence[
         # interval, and the share of seeds within the bound.
         "true_error_ratio_median_ci": [med, lo, hi],
         "true_error_share_within": sum(x <= ERROR_BOUND for x in terr) / len(terr),
-        # Per seed, what the true error is made of: the dead reckoning's drift (final |true - estimated
-        # position|) and the true heading's steady RMS, for NTSM and ntsm-smooth.
-        "drift_m_per_seed": {law: [by[law][s]["drift_m"] for s in seed_list] for law in ("ntsm", "ntsm-smooth")},
+        # Per seed, what the true error is made of: the dead reckoning's drift (RMS of |true - estimated
+        # position| over the steady window) and the true heading's steady RMS, for NTSM and ntsm-smooth.
+        "drift_rms_m_per_seed": {law: [by[law][s]["drift_rms_m"] for s in seed_list]
+                                 for law in ("ntsm", "ntsm-smooth")},
         "true_psi_rad_per_seed": {law: [by[law][s]["true_psi_rad"] for s in seed_list]
                                   for law in ("ntsm", "ntsm-smooth")},
         "rotation_overcount_per_seed": {law: [by[law][s]["rotation_overcount"] for s in seed_list] for law in by},
@@ -395,9 +411,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"  null ({res['null']} / NTSM, the same law): true error ratio worst seed "
                       f"{r['null_true_error_ratio_worst_seed']:.3f}, median {nm:.3f} ({nlo:.3f}-{nhi:.3f}); per seed "
                       + ", ".join(f"{sd}: {x:.2f}" for sd, x in zip(res["seeds"], r["null_true_error_ratio_per_seed"])))
-            dn, ds = r["drift_m_per_seed"]["ntsm"], r["drift_m_per_seed"]["ntsm-smooth"]
+            dn, ds = r["drift_rms_m_per_seed"]["ntsm"], r["drift_rms_m_per_seed"]["ntsm-smooth"]
             pn, ps = r["true_psi_rad_per_seed"]["ntsm"], r["true_psi_rad_per_seed"]["ntsm-smooth"]
-            print("  per seed, NTSM / ntsm-smooth: dead-reckoning drift [mm], true heading RMS [deg]: " + ", ".join(
+            print("  per seed, NTSM / ntsm-smooth: dead-reckoning drift RMS [mm], true heading RMS [deg]: " + ", ".join(
                 f"{sd}: {1e3 * a_:.2f}/{1e3 * b_:.2f}, {math.degrees(c_):.3f}/{math.degrees(d_):.3f}"
                 for sd, a_, b_, c_, d_ in zip(res["seeds"], dn, ds, pn, ps)))
             oc = r["rotation_overcount_per_seed"]
