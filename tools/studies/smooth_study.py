@@ -303,6 +303,8 @@ def _case_summary(by: dict[str, dict[int, dict[str, Any]]], seed_list: Sequence[
         # position| over the steady window) and the true heading's steady RMS, for NTSM and ntsm-smooth.
         "drift_rms_m_per_seed": {law: [by[law][s]["drift_rms_m"] for s in seed_list]
                                  for law in ("ntsm", "ntsm-smooth")},
+        "true_position_m_per_seed": {law: [by[law][s]["true_position_m"] for s in seed_list]
+                                     for law in ("ntsm", "ntsm-smooth")},
         "true_psi_rad_per_seed": {law: [by[law][s]["true_psi_rad"] for s in seed_list]
                                   for law in ("ntsm", "ntsm-smooth")},
         "rotation_overcount_per_seed": {law: [by[law][s]["rotation_overcount"] for s in seed_list] for law in by},
@@ -335,6 +337,47 @@ def candidates(seeds: int, workers: int, progress: Callable[[int, int], None] | 
                                                                                "tv_per_s")}
             table[name][case]["faults"] = sum(r["final_state"] != "STOPPED" for r in rr)
     return {"seeds": seeds, "overrides": overrides, "table": table}
+
+
+def _print_check(res: dict[str, Any], config: str | None, plant: str | None) -> None:
+    """The ``check`` report, one block per case."""
+    where = f"--config {config}" if config else "default configuration"
+    print(f"seeds {res['seeds'][0]}..{res['seeds'][-1]}, {where}, plant {plant or 'as configured'}, scalar "
+          "closed loop (run_case)")
+    for case, r in res["cases"].items():
+        m = r["mean"]
+        print(f"{case}: mean position " + ", ".join(
+            f"{law} {1e3 * m[law]['position_m']:.4f} mm (true {1e3 * m[law]['true_position_m']:.4f})"
+            for law in m) + "; TV " + ", ".join(f"{law} {m[law]['tv_per_s']:.1f}" for law in m) + " 1/s")
+        print(f"  ntsm-smooth / NTSM: TV ratio worst seed {r['tv_ratio_worst_seed']:.4f} (of means "
+              f"{r['tv_ratio_of_means']:.4f}); error ratio worst seed {r['error_ratio_worst_seed']:.3f} (of "
+              f"means {r['error_ratio_of_means']:.3f}; true error worst seed "
+              f"{r['true_error_ratio_worst_seed']:.3f}, of means {r['true_error_ratio_of_means']:.3f});"
+              f" faults {r['faults']}; done-when {'met' if r['met'] else 'NOT met'}")
+        med, lo, hi = r["true_error_ratio_median_ci"]
+        print(f"  paired: true error ratio median {med:.3f} (95 % interval {lo:.3f}-{hi:.3f}), within "
+              f"{ERROR_BOUND} on {100 * r['true_error_share_within']:.0f} % of seeds; paired verdict "
+              f"{'met' if r['met_paired'] else 'NOT met'}")
+        if res["null"] is not None:
+            nm, nlo, nhi = r["null_true_error_ratio_median_ci"]
+            print(f"  null ({res['null']} / NTSM, the same law): true error ratio worst seed "
+                  f"{r['null_true_error_ratio_worst_seed']:.3f}, median {nm:.3f} ({nlo:.3f}-{nhi:.3f}); per seed "
+                  + ", ".join(f"{sd}: {x:.2f}" for sd, x in zip(res["seeds"], r["null_true_error_ratio_per_seed"])))
+        dn, ds = r["drift_rms_m_per_seed"]["ntsm"], r["drift_rms_m_per_seed"]["ntsm-smooth"]
+        pn, ps = r["true_psi_rad_per_seed"]["ntsm"], r["true_psi_rad_per_seed"]["ntsm-smooth"]
+        tn, ts = r["true_position_m_per_seed"]["ntsm"], r["true_position_m_per_seed"]["ntsm-smooth"]
+        print("  per seed, NTSM / ntsm-smooth: true error [mm], its dead-reckoning drift RMS [mm], true heading "
+              "RMS [deg]: " + ", ".join(
+                  f"{sd}: {1e3 * e_:.2f}/{1e3 * f_:.2f}, {1e3 * a_:.2f}/{1e3 * b_:.2f}, "
+                  f"{math.degrees(c_):.3f}/{math.degrees(d_):.3f}"
+                  for sd, e_, f_, a_, b_, c_, d_ in zip(res["seeds"], tn, ts, dn, ds, pn, ps)))
+        oc = r["rotation_overcount_per_seed"]
+        if all(x is not None for v in oc.values() for x in v):
+            print("  per seed, the wheels' yaw over the body's, minus 1 [%], " + " / ".join(oc) + ": " + ", ".join(
+                f"{sd}: " + "/".join(f"{100 * oc[law][i]:.3f}" for law in oc) for i, sd in enumerate(res["seeds"])))
+        print("  per seed (TV ratio, true error ratio, dead-reckoned error ratio): " + ", ".join(
+            f"{sd}: {t:.3f}/{te:.2f}/{e:.2f}" for sd, t, te, e in zip(
+                res["seeds"], r["tv_ratio_per_seed"], r["true_error_ratio_per_seed"], r["error_ratio_per_seed"])))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -389,40 +432,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"{law}: RMS of the e_dot estimation error above 20 Hz, seeds 0..{a.seeds - 1}, both cases: "
                   f"x {sx:.2e} m/s, y {sy:.2e} m/s, psi {sp:.2e} rad/s")
     elif a.what == "check":
-        where = f"--config {a.config}" if a.config else "default configuration"
-        print(f"seeds {res['seeds'][0]}..{res['seeds'][-1]}, {where}, plant {a.plant or 'as configured'}, scalar "
-              "closed loop (run_case)")
-        for case, r in res["cases"].items():
-            m = r["mean"]
-            print(f"{case}: mean position " + ", ".join(
-                f"{law} {1e3 * m[law]['position_m']:.4f} mm (true {1e3 * m[law]['true_position_m']:.4f})"
-                for law in m) + "; TV " + ", ".join(f"{law} {m[law]['tv_per_s']:.1f}" for law in m) + " 1/s")
-            print(f"  ntsm-smooth / NTSM: TV ratio worst seed {r['tv_ratio_worst_seed']:.4f} (of means "
-                  f"{r['tv_ratio_of_means']:.4f}); error ratio worst seed {r['error_ratio_worst_seed']:.3f} (of "
-                  f"means {r['error_ratio_of_means']:.3f}; true error worst seed "
-                  f"{r['true_error_ratio_worst_seed']:.3f}, of means {r['true_error_ratio_of_means']:.3f});"
-                  f" faults {r['faults']}; done-when {'met' if r['met'] else 'NOT met'}")
-            med, lo, hi = r["true_error_ratio_median_ci"]
-            print(f"  paired: true error ratio median {med:.3f} (95 % interval {lo:.3f}-{hi:.3f}), within "
-                  f"{ERROR_BOUND} on {100 * r['true_error_share_within']:.0f} % of seeds; paired verdict "
-                  f"{'met' if r['met_paired'] else 'NOT met'}")
-            if res["null"] is not None:
-                nm, nlo, nhi = r["null_true_error_ratio_median_ci"]
-                print(f"  null ({res['null']} / NTSM, the same law): true error ratio worst seed "
-                      f"{r['null_true_error_ratio_worst_seed']:.3f}, median {nm:.3f} ({nlo:.3f}-{nhi:.3f}); per seed "
-                      + ", ".join(f"{sd}: {x:.2f}" for sd, x in zip(res["seeds"], r["null_true_error_ratio_per_seed"])))
-            dn, ds = r["drift_rms_m_per_seed"]["ntsm"], r["drift_rms_m_per_seed"]["ntsm-smooth"]
-            pn, ps = r["true_psi_rad_per_seed"]["ntsm"], r["true_psi_rad_per_seed"]["ntsm-smooth"]
-            print("  per seed, NTSM / ntsm-smooth: dead-reckoning drift RMS [mm], true heading RMS [deg]: " + ", ".join(
-                f"{sd}: {1e3 * a_:.2f}/{1e3 * b_:.2f}, {math.degrees(c_):.3f}/{math.degrees(d_):.3f}"
-                for sd, a_, b_, c_, d_ in zip(res["seeds"], dn, ds, pn, ps)))
-            oc = r["rotation_overcount_per_seed"]
-            if all(x is not None for v in oc.values() for x in v):
-                print("  per seed, the wheels' yaw over the body's, minus 1 [%], " + " / ".join(oc) + ": " + ", ".join(
-                    f"{sd}: " + "/".join(f"{100 * oc[law][i]:.3f}" for law in oc) for i, sd in enumerate(res["seeds"])))
-            print("  per seed (TV ratio, true error ratio, dead-reckoned error ratio): " + ", ".join(
-                f"{sd}: {t:.3f}/{te:.2f}/{e:.2f}" for sd, t, te, e in zip(
-                    res["seeds"], r["tv_ratio_per_seed"], r["true_error_ratio_per_seed"], r["error_ratio_per_seed"])))
+        _print_check(res, a.config, a.plant)
     else:
         print(f"mean over seeds 0..{a.seeds - 1}: position [mm] (true) / TV [1/s], Case 1 | Case 2"
               + (f"; overrides {overrides}" if overrides else ""))
