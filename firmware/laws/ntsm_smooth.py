@@ -87,13 +87,16 @@ not in volts, and 0.44-0.53 after. With it, c = 0.15, measured 2026-12-22:
 * ideal plant, the paper's gains, seeds 0-19: TV ratio at most 0.183 / 0.149 on the worst seed (0.162 / 0.136 of
   the means); true-error ratio at most 1.110 / 0.985; dead-reckoned error ratio at most 2.16 / 2.03 (1.69 / 1.62
   of the means: 0.012 against 0.007 mm, under one encoder count). Every run STOPPED.
-* MuJoCo world, a commissioned robot.toml (``--config robot.toml --plant mujoco --seeds 5``, and
-  ``--first-seed 5``), seeds 0-9: TV ratio at most 0.122 / 0.117 (0.89 before, as issue 21 quotes it). True-error
-  ratio in Case 1 at most 1.06. In Case 2 0.46-1.44 on seven seeds but 1.85, 1.91 and 1.76 on seeds 1, 5 and 9;
-  of the means 1.03 (8.1 against 7.9 mm): the true error there is the dead reckoning's drift, which moves with how
-  the law loads the wheels, as for CSM (docs/commissioning.md), so the promise holds on the mean and not on every
-  seed. Dead-reckoned error ratio 2.1-2.4 in Case 1 (0.21 against 0.09 mm: the layer is about 20 times the rate
-  rule's there), 0.9-1.8 in Case 2.
+* MuJoCo world, a commissioned robot.toml (``--config robot.toml --plant mujoco``), world seeds 100-119 (the
+  commissioning saw seed 0), measured 2026-12-22: TV ratio at most 0.125 / 0.123 (0.89 before, as issue 21 quotes
+  it). True-error ratio in Case 1 at most 1.061. In Case 2 it runs from 0.34 to 2.43 from seed to seed, median
+  0.99 (bootstrap 95 % interval 0.66-1.56), of the means 0.85 (9.99 against 11.80 mm): the true error there is
+  the dead reckoning's heading drift (the commissioned rotation scale against the yaw the wheels over-count,
+  0.64-0.97 % from seed to seed and law to law), and NTSM against itself with B x 0.95 scatters the same way
+  (``check --null-scale 0.95``; docs/commissioning.md, "ntsm-smooth's promise in the faithful world"), so the
+  promise holds there on TV and on Case 1, and Case 2's per-seed true error does not judge the law. Both laws
+  hold their own estimate to 0.14-0.25 mm; that dead-reckoned ratio is 2.0-2.4 in Case 1 (0.21 against
+  0.09 mm: the layer is about 20 times the rate rule's there), 0.85-2.25 in Case 2.
 
 **Null-space damping.** Four wheels drive three body coordinates: theta_dot along n = [1, 1, -1, -1] moves
 nothing (h n = 0), and h^-1 never commands that direction, but the compensation b0 theta_dot does: where that
