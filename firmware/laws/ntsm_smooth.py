@@ -92,10 +92,10 @@ not in volts, and 0.44-0.53 after. With it, c = 0.15, measured 2026-12-22:
   it). True-error ratio in Case 1 at most 1.061. In Case 2 it runs from 0.34 to 2.43 from seed to seed, median
   0.99 (bootstrap 95 % interval 0.66-1.56), of the means 0.85 (9.99 against 11.80 mm): the true error there is
   the dead reckoning's heading drift (the commissioned rotation scale against the yaw the wheels over-count,
-  0.64-0.97 % from seed to seed and law to law), and NTSM against itself with B x 0.95 scatters the same way
+  0.50-0.97 % from seed to seed and law to law), and NTSM against itself with B x 0.95 scatters the same way
   (``check --null-scale 0.95``; docs/commissioning.md, "ntsm-smooth's promise in the faithful world"), so the
   promise holds there on TV and on Case 1, and Case 2's per-seed true error does not judge the law. Both laws
-  hold their own estimate to 0.14-0.25 mm; that dead-reckoned ratio is 2.0-2.4 in Case 1 (0.21 against
+  hold their own estimate to 0.16 / 0.21 mm (Case 2 means); that dead-reckoned ratio is 2.0-2.4 in Case 1 (0.21 against
   0.09 mm: the layer is about 20 times the rate rule's there), 0.85-2.25 in Case 2.
 
 **Null-space damping.** Four wheels drive three body coordinates: theta_dot along n = [1, 1, -1, -1] moves
