@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 from ..drivetrain import DriveParams
 
@@ -89,6 +89,148 @@ def _v(*xs: float) -> str:
     return " ".join(_f(x) for x in xs)
 
 
+@dataclass(frozen=True)
+class _Figures:
+    """What the model text is made of, read once from the configuration and the seed's draw (SI units)."""
+
+    ph: Any  # the configuration's [physics] section
+    lifted: bool
+    drives: tuple[DriveParams, ...]  # per wheel
+    r: float
+    a: float
+    b: float
+    n_rollers: int
+    rho: float
+    rc: float
+    c: float
+    floor_friction: tuple[float, ...]  # per wheel
+    roller_damping: tuple[float, ...]  # per wheel [N*m*s/rad]
+    chassis_mass_kg: float
+    chassis_inertia: tuple[float, float, float]  # (I_xx, I_yy, I_zz) [kg*m^2]
+    com_z: float  # centre of mass above the axle [m]
+    z0: float  # the chassis body's height [m]
+    backlash: bool
+
+
+def _figures(cfg: Any, lifted: bool | None, drive: DriveParams | None, robot: "RobotDraw | None",
+             drives: Sequence[DriveParams] | None) -> _Figures:
+    """Step 1 of :func:`build_mjcf`: the figures, from ``cfg`` and the seed's robot (the nominal one without)."""
+    rob, ph = cfg.robot, cfg.physics
+    if lifted is None:
+        lifted = not bool(cfg.plant.wheels_on_ground)
+    dp = drive if drive is not None else DriveParams.from_config(cfg)
+    dps = tuple(drives) if drives is not None else (dp, dp, dp, dp)
+    r, a, b = float(rob.r_m), float(rob.a_m), float(rob.b_m)
+    rho, rc, c = roller_geometry(r, float(ph.roller_radius_ratio))
+    if robot is not None:
+        mus = tuple(robot.floor_friction)
+        roller_damping = tuple(robot.roller_damping_Nms_per_rad)
+        m_ch, izz = robot.chassis_mass_kg, robot.chassis_yaw_inertia_kgm2
+    else:
+        mu = float(ph.floor_friction)
+        mus = (mu, mu, mu, mu)
+        d_r = float(ph.roller_damping_Nms_per_rad)
+        roller_damping = (d_r, d_r, d_r, d_r)
+        m_ch, izz = float(ph.chassis_mass_kg), float(ph.chassis_yaw_inertia_kgm2)
+    lx, ly = 2.0 * b, 2.0 * a
+    # Roll and pitch inertia: the yaw inertia split as for a plate of the wheelbase's proportions, plus a 0.1 m
+    # thickness (they barely matter on a flat floor; MuJoCo needs the triangle inequality to hold strictly).
+    thick = m_ch * 0.1**2 / 12.0
+    ixx = izz * ly * ly / (lx * lx + ly * ly) + thick
+    iyy = izz * lx * lx / (lx * lx + ly * ly) + thick
+    return _Figures(
+        ph=ph, lifted=lifted, drives=dps, r=r, a=a, b=b, n_rollers=int(ph.roller_count), rho=rho, rc=rc, c=c,
+        floor_friction=mus, roller_damping=roller_damping, chassis_mass_kg=m_ch, chassis_inertia=(ixx, iyy, izz),
+        com_z=float(ph.com_height_m) - r, z0=r + (0.05 if lifted else 0.0),
+        backlash=any(q.backlash_rad > 0.0 for q in dps))
+
+
+def _header_and_floor(f: _Figures, w: Callable[[str], None]) -> None:
+    """Step 2: the compiler and solver options, and the floor."""
+    ph, tc = f.ph, float(f.ph.contact_timeconst_s)
+    w('<mujoco model="mwomr">')
+    w('  <compiler angle="radian" autolimits="true"/>')
+    w(f'  <option timestep="{_f(ph.timestep_s)}" integrator="{ph.integrator}" solver="{ph.solver}" '
+      f'cone="{ph.cone}" iterations="{int(ph.solver_iterations)}"/>')
+    w('  <worldbody>')
+    w(f'    <geom name="floor" type="plane" size="0 0 1" contype="0" conaffinity="{_FLOOR_AFFINITY}" '
+      f'condim="3" friction="{_v(0.0, 0.0, 0.0)}" solref="{_v(tc, 1.0)}"/>')
+
+
+def _chassis(f: _Figures, w: Callable[[str], None]) -> None:
+    """Step 3: the chassis body (free on the floor, or fixed in the air), its inertia and collision box."""
+    w(f'    <body name="chassis" pos="{_v(0.0, 0.0, f.z0)}">')
+    if not f.lifted:
+        w('      <freejoint name="chassis_free"/>')
+    w(f'      <inertial pos="{_v(0.0, 0.0, f.com_z)}" mass="{_f(f.chassis_mass_kg)}" '
+      f'diaginertia="{_v(*f.chassis_inertia)}"/>')
+    w(f'      <geom name="chassis_box" type="box" size="{_v(f.b * 0.7, f.a * 0.9, 0.02)}" pos="{_v(0.0, 0.0, 0.03)}" '
+      f'contype="{_CHASSIS_TYPE}" conaffinity="0" mass="0"/>')
+
+
+def _wheel(f: _Figures, i: int, w: Callable[[str], None]) -> tuple[str, str, tuple[str, ...], tuple[float, float]]:
+    """Step 4, wheel i: the rotor (with backlash), the wheel body with its hub and rollers. Returns the wheel's
+    joint, its drive joint, its rollers' joints and its position (p_x, p_y) [m]."""
+    (sx, sy), s = WHEEL_SIGNS[i], ROLLER_HAND[i]
+    px, py = sx * f.b, sy * f.a
+    dw = f.drives[i]
+    wj = f"wheel{i + 1}"
+    drive_joint = wj
+    if f.backlash:
+        drive_joint = f"rotor{i + 1}"
+        w(f'      <body name="rotor{i + 1}_body" pos="{_v(px, py, 0.0)}">')
+        w(f'        <joint name="{drive_joint}" type="hinge" axis="-1 0 0" armature="{_f(dw.J_rotor_out)}" '
+          f'frictionloss="{_f(dw.tau_c_out)}" damping="{_f(dw.b_out)}"/>')
+        w('        <inertial pos="0 0 0" mass="0.001" diaginertia="1e-9 1e-9 1e-9"/>')
+        w('      </body>')
+        w(f'      <body name="wheel{i + 1}_body" pos="{_v(px, py, 0.0)}">')
+        w(f'        <joint name="{wj}" type="hinge" axis="-1 0 0"/>')
+    else:
+        w(f'      <body name="wheel{i + 1}_body" pos="{_v(px, py, 0.0)}">')
+        w(f'        <joint name="{wj}" type="hinge" axis="-1 0 0" armature="{_f(dw.J_rotor_out)}" '
+          f'frictionloss="{_f(dw.tau_c_out)}" damping="{_f(dw.b_out)}"/>')
+    hub_r, hub_half = 0.5 * f.rc, max(0.25 * f.c, 0.005)
+    w(f'        <geom name="hub{i + 1}" type="cylinder" size="{_v(hub_r, hub_half)}" zaxis="1 0 0" '
+      f'contype="0" conaffinity="0" mass="{_f(f.ph.wheel_hub_mass_kg)}"/>')
+    rollers = tuple(_roller(f, i, k, s, w) for k in range(f.n_rollers))
+    w('      </body>')
+    return wj, drive_joint, rollers, (px, py)
+
+
+def _roller(f: _Figures, i: int, k: int, s: int, w: Callable[[str], None]) -> str:
+    """Roller k of wheel i (hand s): its body, free joint about its own axis, and ellipsoid. Returns its joint."""
+    n, rc, tc = f.n_rollers, f.rc, float(f.ph.contact_timeconst_s)
+    phi = 2.0 * math.pi * k / n
+    cp, sp = math.cos(phi), math.sin(phi)
+    pos = (0.0, rc * cp, rc * sp)
+    t = (0.0, -sp, cp)
+    u = (s / math.sqrt(2.0), t[1] / math.sqrt(2.0), t[2] / math.sqrt(2.0))
+    name = f"roller{i + 1}_{k}"
+    w(f'        <body name="{name}_body" pos="{_v(*pos)}" zaxis="{_v(*u)}">')
+    w(f'          <joint name="{name}" type="hinge" axis="0 0 1" '
+      f'damping="{_f(f.roller_damping[i])}"/>')
+    w(f'          <geom type="ellipsoid" size="{_v(f.rho, f.rho, f.c)}" mass="{_f(f.ph.roller_mass_kg)}" '
+      f'contype="{_ROLLER_TYPE}" conaffinity="0" condim="3" friction="{_v(f.floor_friction[i], 0.0, 0.0)}" '
+      f'solref="{_v(tc, 1.0)}"/>')
+    w('        </body>')
+    return name
+
+
+def _tendons(f: _Figures, w: Callable[[str], None]) -> None:
+    """Step 5, with backlash: each gearbox's play as a limited fixed tendon, rotor minus wheel."""
+    if not f.backlash:
+        return
+    w('  <tendon>')
+    for i in range(4):
+        g = 0.5 * f.drives[i].backlash_rad
+        w(f'    <fixed name="play{i + 1}" range="{_v(-g, g)}" solreflimit="{_v(f.ph.gear_timeconst_s, 1.0)}" '
+          'solimplimit="0.99 0.999 0.001">')
+        w(f'      <joint joint="rotor{i + 1}" coef="1"/>')
+        w(f'      <joint joint="wheel{i + 1}" coef="-1"/>')
+        w('    </fixed>')
+    w('  </tendon>')
+
+
 def build_mjcf(cfg: Any, lifted: bool | None = None, drive: DriveParams | None = None,
                robot: "RobotDraw | None" = None,
                drives: Sequence[DriveParams] | None = None) -> tuple[str, Layout]:
@@ -112,114 +254,24 @@ def build_mjcf(cfg: Any, lifted: bool | None = None, drive: DriveParams | None =
     The floor's own friction is 0 and each wheel's rollers carry that wheel's coefficient: MuJoCo takes the larger
     of the two geoms' coefficients for a contact, so a roller's contact has exactly its wheel's.
     """
-    rob, ph = cfg.robot, cfg.physics
-    if lifted is None:
-        lifted = not bool(cfg.plant.wheels_on_ground)
-    dp = drive if drive is not None else DriveParams.from_config(cfg)
-    dps = tuple(drives) if drives is not None else (dp, dp, dp, dp)
-    r, a, b = float(rob.r_m), float(rob.a_m), float(rob.b_m)
-    n_rollers = int(ph.roller_count)
-    rho, rc, c = roller_geometry(r, float(ph.roller_radius_ratio))
-    if robot is not None:
-        mus = robot.floor_friction
-        roller_damping = robot.roller_damping_Nms_per_rad
-        m_ch, izz = robot.chassis_mass_kg, robot.chassis_yaw_inertia_kgm2
-    else:
-        mu = float(ph.floor_friction)
-        mus = (mu, mu, mu, mu)
-        d_r = float(ph.roller_damping_Nms_per_rad)
-        roller_damping = (d_r, d_r, d_r, d_r)
-        m_ch, izz = float(ph.chassis_mass_kg), float(ph.chassis_yaw_inertia_kgm2)
-    tc = float(ph.contact_timeconst_s)
-    backlash = any(q.backlash_rad > 0.0 for q in dps)
-    lx, ly = 2.0 * b, 2.0 * a
-    # Roll and pitch inertia: the yaw inertia split as for a plate of the wheelbase's proportions, plus a 0.1 m
-    # thickness (they barely matter on a flat floor; MuJoCo needs the triangle inequality to hold strictly).
-    thick = m_ch * 0.1**2 / 12.0
-    ixx = izz * ly * ly / (lx * lx + ly * ly) + thick
-    iyy = izz * lx * lx / (lx * lx + ly * ly) + thick
-    com_z = float(ph.com_height_m) - r  # relative to the axle height
-    z0 = r + (0.05 if lifted else 0.0)
-
+    f = _figures(cfg, lifted, drive, robot, drives)
     out: list[str] = []
     w = out.append
-    w('<mujoco model="mwomr">')
-    w('  <compiler angle="radian" autolimits="true"/>')
-    w(f'  <option timestep="{_f(ph.timestep_s)}" integrator="{ph.integrator}" solver="{ph.solver}" '
-      f'cone="{ph.cone}" iterations="{int(ph.solver_iterations)}"/>')
-    w('  <worldbody>')
-    w(f'    <geom name="floor" type="plane" size="0 0 1" contype="0" conaffinity="{_FLOOR_AFFINITY}" '
-      f'condim="3" friction="{_v(0.0, 0.0, 0.0)}" solref="{_v(tc, 1.0)}"/>')
-    w(f'    <body name="chassis" pos="{_v(0.0, 0.0, z0)}">')
-    if not lifted:
-        w('      <freejoint name="chassis_free"/>')
-    w(f'      <inertial pos="{_v(0.0, 0.0, com_z)}" mass="{_f(m_ch)}" diaginertia="{_v(ixx, iyy, izz)}"/>')
-    w(f'      <geom name="chassis_box" type="box" size="{_v(b * 0.7, a * 0.9, 0.02)}" pos="{_v(0.0, 0.0, 0.03)}" '
-      f'contype="{_CHASSIS_TYPE}" conaffinity="0" mass="0"/>')
-    wheel_joints, drive_joints, roller_joints, positions = [], [], [], []
-    hub_r, hub_half = 0.5 * rc, max(0.25 * c, 0.005)
-    for i, ((sx, sy), s) in enumerate(zip(WHEEL_SIGNS, ROLLER_HAND)):
-        px, py = sx * b, sy * a
-        dw = dps[i]
-        positions.append((px, py))
-        wj = f"wheel{i + 1}"
-        wheel_joints.append(wj)
-        if backlash:
-            rj = f"rotor{i + 1}"
-            drive_joints.append(rj)
-            w(f'      <body name="rotor{i + 1}_body" pos="{_v(px, py, 0.0)}">')
-            w(f'        <joint name="{rj}" type="hinge" axis="-1 0 0" armature="{_f(dw.J_rotor_out)}" '
-              f'frictionloss="{_f(dw.tau_c_out)}" damping="{_f(dw.b_out)}"/>')
-            w('        <inertial pos="0 0 0" mass="0.001" diaginertia="1e-9 1e-9 1e-9"/>')
-            w('      </body>')
-            w(f'      <body name="wheel{i + 1}_body" pos="{_v(px, py, 0.0)}">')
-            w(f'        <joint name="{wj}" type="hinge" axis="-1 0 0"/>')
-        else:
-            drive_joints.append(wj)
-            w(f'      <body name="wheel{i + 1}_body" pos="{_v(px, py, 0.0)}">')
-            w(f'        <joint name="{wj}" type="hinge" axis="-1 0 0" armature="{_f(dw.J_rotor_out)}" '
-              f'frictionloss="{_f(dw.tau_c_out)}" damping="{_f(dw.b_out)}"/>')
-        w(f'        <geom name="hub{i + 1}" type="cylinder" size="{_v(hub_r, hub_half)}" zaxis="1 0 0" '
-          f'contype="0" conaffinity="0" mass="{_f(ph.wheel_hub_mass_kg)}"/>')
-        rj_names = []
-        for k in range(n_rollers):
-            phi = 2.0 * math.pi * k / n_rollers
-            cp, sp = math.cos(phi), math.sin(phi)
-            pos = (0.0, rc * cp, rc * sp)
-            t = (0.0, -sp, cp)
-            u = (s / math.sqrt(2.0), t[1] / math.sqrt(2.0), t[2] / math.sqrt(2.0))
-            name = f"roller{i + 1}_{k}"
-            rj_names.append(name)
-            w(f'        <body name="{name}_body" pos="{_v(*pos)}" zaxis="{_v(*u)}">')
-            w(f'          <joint name="{name}" type="hinge" axis="0 0 1" '
-              f'damping="{_f(roller_damping[i])}"/>')
-            w(f'          <geom type="ellipsoid" size="{_v(rho, rho, c)}" mass="{_f(ph.roller_mass_kg)}" '
-              f'contype="{_ROLLER_TYPE}" conaffinity="0" condim="3" friction="{_v(mus[i], 0.0, 0.0)}" '
-              f'solref="{_v(tc, 1.0)}"/>')
-            w('        </body>')
-        roller_joints.append(tuple(rj_names))
-        w('      </body>')
+    _header_and_floor(f, w)
+    _chassis(f, w)
+    wheels = [_wheel(f, i, w) for i in range(4)]
     w('    </body>')
     w('  </worldbody>')
-    if backlash:
-        w('  <tendon>')
-        for i in range(4):
-            g = 0.5 * dps[i].backlash_rad
-            w(f'    <fixed name="play{i + 1}" range="{_v(-g, g)}" solreflimit="{_v(ph.gear_timeconst_s, 1.0)}" '
-              'solimplimit="0.99 0.999 0.001">')
-            w(f'      <joint joint="rotor{i + 1}" coef="1"/>')
-            w(f'      <joint joint="wheel{i + 1}" coef="-1"/>')
-            w('    </fixed>')
-        w('  </tendon>')
+    _tendons(f, w)
     w('</mujoco>')
     layout = Layout(
-        wheel_joints=tuple(wheel_joints),
-        drive_joints=tuple(drive_joints),
-        roller_joints=tuple(roller_joints),
+        wheel_joints=tuple(q[0] for q in wheels),
+        drive_joints=tuple(q[1] for q in wheels),
+        roller_joints=tuple(q[2] for q in wheels),
         chassis_body="chassis",
-        free=not lifted,
-        backlash=backlash,
-        wheel_pos=tuple(positions),
+        free=not f.lifted,
+        backlash=f.backlash,
+        wheel_pos=tuple(q[3] for q in wheels),
         roller_hand=ROLLER_HAND,
     )
     return "\n".join(out) + "\n", layout

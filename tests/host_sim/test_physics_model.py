@@ -4,13 +4,16 @@ tests/host_sim/test_physics_plant.py)."""
 
 from __future__ import annotations
 
+import hashlib
 import re
 
 import pytest
 
 pytest.importorskip("mujoco", reason="the physics world needs mujoco (mwomr[physics])")
 
+from mwomr.host_sim.drivetrain import DriveParams
 from mwomr.host_sim.physics.model import build_mjcf
+from mwomr.host_sim.variation import draw_robot
 from mwomr.tools.runs.config import load_full_config
 
 
@@ -43,6 +46,37 @@ def test_the_chassis_mass_sits_at_its_height_its_box_between_the_wheels_and_the_
     floor = re.search(r'<geom name="floor"[^>]* solref="([^"]+) ([^"]+)"', xml)
     assert floor is not None
     assert (float(floor.group(1)), float(floor.group(2))) == pytest.approx((float(ph.contact_timeconst_s), 1.0))
+
+def _mjcf_cases() -> dict[str, str]:
+    cfg = load_full_config(None).replace({"plant": {"model": "mujoco"}})
+    dp = DriveParams.from_config(cfg)
+    rob = draw_robot(cfg, 7, dp)
+    plain = cfg.replace({"gearbox": {"backlash_rad": 0.0}, "physics": {"roller_count": 8}})
+    return {
+        "nominal": build_mjcf(cfg)[0],
+        "lifted": build_mjcf(cfg, lifted=True)[0],
+        "no_backlash_8_rollers": build_mjcf(plain)[0],
+        "seed7_draw": build_mjcf(cfg, drive=dp, robot=rob, drives=rob.drive_params(dp))[0],
+    }
+
+
+#: SHA-256 of each case's MJCF text as the single 134-line build_mjcf wrote it (commit ed0b8c3), before it was
+#: split into named steps: the split must not change one byte.
+MJCF_SHA256 = {
+    "nominal": "cc2709d866853fedfc948503614aff3a53ca7b61019e3ab560972a141307ed34",
+    "lifted": "bc00c8c65508df78e77ca757c0edd1bc3eb503d713671c92cebdca09fe6389ef",
+    "no_backlash_8_rollers": "59559201f51e5dff4439c078ed6f669d3743c3997abe15be9206bcd813b3dad5",
+    "seed7_draw": "e2282ab96923dda563da0e05c38c7264bf896ef1b5f73492f1a3fa8f639673f6",
+}
+
+
+def test_the_mjcf_text_is_byte_for_byte_the_recorded_one():
+    """On the floor and lifted, with and without backlash, with 12 and 8 rollers, nominal and a seed's draw of
+    per-wheel friction and motors: the text hashes to the recorded figure (a change of the model must say why
+    here)."""
+    got = {name: hashlib.sha256(xml.encode()).hexdigest() for name, xml in _mjcf_cases().items()}
+    assert got == MJCF_SHA256
+
 
 # Mutants no test can kill (cosmic-ray, tools/mutation/physics_model.toml; tests/mutants.py).
 EQUIVALENT_MUTANTS = [
