@@ -22,7 +22,11 @@ long semi-axis ``c = sqrt(2 rho R_c)`` along ``u``. That ``c`` makes the roller'
 cylinder of radius r to second order (the axis point at ``s`` along ``u`` is ``sqrt(R_c^2 + s^2/2)`` from the
 axle, the ellipsoid's edge ``rho sqrt(1 - s^2/c^2)`` from it): with 12 rollers the envelope stays within 0.5 %
 of r (its highest point is r itself), with 8 within 1.6 %. The rollers of one wheel do not collide with each
-other or with anything but the floor (``contype``/``conaffinity``): they would lock otherwise.
+other or with anything but the floor: they would lock otherwise. So no geom collides by MuJoCo's own filter
+(``contype = conaffinity = 0`` on every geom) and the model lists the pairs that may touch, each roller and the
+chassis box against the floor (``<contact><pair>``), with the parameters MuJoCo's mixing of the two geoms gave
+them (friction the larger, solref the mean, condim 3). The contacts, their order and so every step are the same
+to the last bit (tests/host_sim/test_physics_model.py), and MuJoCo skips its broad phase, a tenth of a step.
 
 A consequence the world shows and eq. 5 does not: a roller that touches the floor at ``delta`` from the bottom has
 its axis tilted out of the floor's plane, and its axis's projection on the floor makes ``atan(cos delta)``
@@ -51,9 +55,11 @@ from ..drivetrain import DriveParams
 if TYPE_CHECKING:
     from ..variation import RobotDraw
 
-# Contact groups: rollers touch only the floor; the chassis touches the floor only if it tips over.
-_ROLLER_TYPE, _CHASSIS_TYPE = 2, 4
-_FLOOR_AFFINITY = _ROLLER_TYPE | _CHASSIS_TYPE
+# The chassis box's contact with the floor (it touches only if the robot tips over) as MuJoCo's mixing of the
+# box's default geom parameters with the floor's gave it: friction the larger of each (the floor's are 0), solref
+# the mean (solmix 1 each) of the box's default (0.02 s, 1) and the floor's.
+_BOX_FRICTION = (1.0, 1.0, 0.005, 0.0001, 0.0001)
+_DEFAULT_SOLREF_S = 0.02
 
 # Wheel i: position signs (x: +-b, y: +-a) and the roller hand s_i (eq. 2's first row).
 WHEEL_SIGNS = ((+1, +1), (-1, +1), (-1, -1), (+1, -1))
@@ -153,7 +159,7 @@ def _header_and_floor(f: _Figures, w: Callable[[str], None]) -> None:
     w(f'  <option timestep="{_f(ph.timestep_s)}" integrator="{ph.integrator}" solver="{ph.solver}" '
       f'cone="{ph.cone}" iterations="{int(ph.solver_iterations)}"/>')
     w('  <worldbody>')
-    w(f'    <geom name="floor" type="plane" size="0 0 1" contype="0" conaffinity="{_FLOOR_AFFINITY}" '
+    w(f'    <geom name="floor" type="plane" size="0 0 1" contype="0" conaffinity="0" '
       f'condim="3" friction="{_v(0.0, 0.0, 0.0)}" solref="{_v(tc, 1.0)}"/>')
 
 
@@ -165,7 +171,7 @@ def _chassis(f: _Figures, w: Callable[[str], None]) -> None:
     w(f'      <inertial pos="{_v(0.0, 0.0, f.com_z)}" mass="{_f(f.chassis_mass_kg)}" '
       f'diaginertia="{_v(*f.chassis_inertia)}"/>')
     w(f'      <geom name="chassis_box" type="box" size="{_v(f.b * 0.7, f.a * 0.9, 0.02)}" pos="{_v(0.0, 0.0, 0.03)}" '
-      f'contype="{_CHASSIS_TYPE}" conaffinity="0" mass="0"/>')
+      'contype="0" conaffinity="0" mass="0"/>')
 
 
 def _wheel(f: _Figures, i: int, w: Callable[[str], None]) -> tuple[str, str, tuple[str, ...], tuple[float, float]]:
@@ -209,11 +215,27 @@ def _roller(f: _Figures, i: int, k: int, s: int, w: Callable[[str], None]) -> st
     w(f'        <body name="{name}_body" pos="{_v(*pos)}" zaxis="{_v(*u)}">')
     w(f'          <joint name="{name}" type="hinge" axis="0 0 1" '
       f'damping="{_f(f.roller_damping[i])}"/>')
-    w(f'          <geom type="ellipsoid" size="{_v(f.rho, f.rho, f.c)}" mass="{_f(f.ph.roller_mass_kg)}" '
-      f'contype="{_ROLLER_TYPE}" conaffinity="0" condim="3" friction="{_v(f.floor_friction[i], 0.0, 0.0)}" '
+    w(f'          <geom name="{name}_geom" type="ellipsoid" size="{_v(f.rho, f.rho, f.c)}" '
+      f'mass="{_f(f.ph.roller_mass_kg)}" contype="0" conaffinity="0" condim="3" '
+      f'friction="{_v(f.floor_friction[i], 0.0, 0.0)}" '
       f'solref="{_v(tc, 1.0)}"/>')
     w('        </body>')
     return name
+
+
+def _contacts(f: _Figures, w: Callable[[str], None]) -> None:
+    """Step 6: the pairs that may touch (see the module docstring), the chassis box first and then the rollers in
+    body order: the order MuJoCo's broad phase found them in, so the contacts keep their order."""
+    tc = float(f.ph.contact_timeconst_s)
+    w('  <contact>')
+    w(f'    <pair geom1="floor" geom2="chassis_box" condim="3" friction="{_v(*_BOX_FRICTION)}" '
+      f'solref="{_v(0.5 * tc + 0.5 * _DEFAULT_SOLREF_S, 1.0)}"/>')
+    for i in range(4):
+        mu = f.floor_friction[i]
+        for k in range(f.n_rollers):
+            w(f'    <pair geom1="floor" geom2="roller{i + 1}_{k}_geom" condim="3" '
+              f'friction="{_v(mu, mu, 0.0, 0.0, 0.0)}" solref="{_v(tc, 1.0)}"/>')
+    w('  </contact>')
 
 
 def _tendons(f: _Figures, w: Callable[[str], None]) -> None:
@@ -263,6 +285,7 @@ def build_mjcf(cfg: Any, lifted: bool | None = None, drive: DriveParams | None =
     w('    </body>')
     w('  </worldbody>')
     _tendons(f, w)
+    _contacts(f, w)
     w('</mujoco>')
     layout = Layout(
         wheel_joints=tuple(q[0] for q in wheels),

@@ -49,7 +49,9 @@ defaults, at load and again here. ``plant.drive_gain_scale`` scales the bridges'
 from __future__ import annotations
 
 import math
+import os
 import random
+import sys
 from typing import Any, MutableSequence, Sequence
 
 from ..drivetrain import DriveParams, DriveTrain
@@ -58,6 +60,29 @@ from ..variation import draw_robot
 from .model import build_mjcf
 
 TAU = 2.0 * math.pi
+
+
+def load_mujoco() -> Any:
+    """The ``mujoco`` module, imported without its OpenGL rendering context when this process has not asked for one.
+
+    ``import mujoco`` also loads GLFW for its renderer, which the world never uses: a third of the import's CPU
+    and more of its wall time (0.29 against 0.20 s CPU, 1.8 against 1.4 s wall at a load of 10, ``python -c
+    "import mujoco"`` with and without ``MUJOCO_GL=disable``). MuJoCo reads ``MUJOCO_GL`` once, at import; it is
+    set for the import only and removed again, so a child process or a later renderer sees the environment as
+    it was. A user's own ``MUJOCO_GL`` is left as it is.
+    """
+    mod = sys.modules.get("mujoco")
+    if mod is not None:
+        return mod
+    unset = "MUJOCO_GL" not in os.environ
+    if unset:
+        os.environ["MUJOCO_GL"] = "disable"
+    try:
+        import mujoco  # type: ignore[import-untyped]  # MuJoCo ships no type information (no py.typed)
+    finally:
+        if unset:
+            os.environ.pop("MUJOCO_GL", None)
+    return mujoco
 
 
 def _yaw(qw: float, qx: float, qy: float, qz: float) -> float:
@@ -95,9 +120,7 @@ class MujocoPlant:
         drive: DriveParams | None = None,
         settle_s: float = 0.2,
     ) -> None:
-        import mujoco
-
-        self._mj = mujoco
+        self._mj = mujoco = load_mujoco()
         check_plant_params(cfg)
         self.cfg = cfg
         self.seed = seed
@@ -121,7 +144,10 @@ class MujocoPlant:
         self.h = h
         self.r = float(cfg.robot.r_m)
         self.on_ground = layout.free
-        jid = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)  # noqa: E731
+
+        def jid(name: str) -> int:
+            return int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name))
+
         self._drive_dof = [int(m.jnt_dofadr[jid(j)]) for j in layout.drive_joints]
         self._drive_qpos = [int(m.jnt_qposadr[jid(j)]) for j in layout.drive_joints]
         self._wheel_dof = [int(m.jnt_dofadr[jid(j)]) for j in layout.wheel_joints]

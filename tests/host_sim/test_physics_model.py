@@ -7,6 +7,7 @@ from __future__ import annotations
 import hashlib
 import re
 
+import numpy as np
 import pytest
 
 pytest.importorskip("mujoco", reason="the physics world needs mujoco (mwomr[physics])")
@@ -60,14 +61,32 @@ def _mjcf_cases() -> dict[str, str]:
     }
 
 
-#: SHA-256 of each case's MJCF text as the single 134-line build_mjcf wrote it (commit ed0b8c3), before it was
-#: split into named steps: the split must not change one byte.
+#: SHA-256 of each case's MJCF text, recorded when build_mjcf was split into named steps (the split changed no
+#: byte: the single 134-line function's text of commit ed0b8c3 hashed the same) and then given explicit contact
+#: pairs (``FILTER_SHA256`` is the text before, which :func:`_as_filtered` recovers).
 MJCF_SHA256 = {
+    "nominal": "977495d2650c854af6a7b69bba56bd995cca22429f2cff0f3b0c626d651ca7ca",
+    "lifted": "9aa225e35349e14d07326618973be769c1c0bb3392bedf7c17031443b772842f",
+    "no_backlash_8_rollers": "f78b327e892b159a5021dca4fc24f34917737c1462ae0673ffd0401555ed810a",
+    "seed7_draw": "28c8cc90b9321e2137609a10e34e312b4fbe7a5483357f8117e933058cac489f",
+}
+#: The same cases at commit ed0b8c3, where MuJoCo's contype/conaffinity filter chose the colliding geoms.
+FILTER_SHA256 = {
     "nominal": "cc2709d866853fedfc948503614aff3a53ca7b61019e3ab560972a141307ed34",
     "lifted": "bc00c8c65508df78e77ca757c0edd1bc3eb503d713671c92cebdca09fe6389ef",
     "no_backlash_8_rollers": "59559201f51e5dff4439c078ed6f669d3743c3997abe15be9206bcd813b3dad5",
     "seed7_draw": "e2282ab96923dda563da0e05c38c7264bf896ef1b5f73492f1a3fa8f639673f6",
 }
+
+
+def _as_filtered(xml: str) -> str:
+    """The model with explicit pairs turned back into the one where MuJoCo's filter picks the colliding geoms:
+    rollers contype 2, the chassis box 4, the floor's affinity 6, no <contact> block, unnamed roller geoms."""
+    xml = re.sub(r"  <contact>\n.*?  </contact>\n", "", xml, flags=re.S)
+    xml = re.sub(r'<geom name="roller\d+_\d+_geom" type="ellipsoid" (size="[^"]+") (mass="[^"]+") '
+                 r'contype="0" conaffinity="0"', r'<geom type="ellipsoid" \1 \2 contype="2" conaffinity="0"', xml)
+    xml = re.sub(r'(<geom name="chassis_box" [^>]*) contype="0"', r'\1 contype="4"', xml)
+    return re.sub(r'(<geom name="floor" [^>]*) conaffinity="0"', r'\1 conaffinity="6"', xml)
 
 
 def test_the_mjcf_text_is_byte_for_byte_the_recorded_one():
@@ -78,11 +97,70 @@ def test_the_mjcf_text_is_byte_for_byte_the_recorded_one():
     assert got == MJCF_SHA256
 
 
+def test_the_explicit_pairs_are_the_filtered_model_and_nothing_else():
+    """Undoing the pairs gives back the text of ed0b8c3 byte for byte: the pairs changed nothing else."""
+    got = {name: hashlib.sha256(_as_filtered(xml).encode()).hexdigest() for name, xml in _mjcf_cases().items()}
+    assert got == FILTER_SHA256
+
+
+_CONTACT_FIELDS = ("geom", "pos", "frame", "dist", "friction", "solref", "solreffriction", "solimp", "mu",
+                   "includemargin", "dim")
+
+
+def _contacts(m, d) -> list[tuple]:
+    return [tuple(np.asarray(getattr(d.contact[j], k)).tobytes() for k in _CONTACT_FIELDS) for j in range(d.ncon)]
+
+
+@pytest.mark.parametrize("chassis_z_m", [None, -0.02])
+def test_the_pairs_give_the_filtered_models_contacts_bit_for_bit(chassis_z_m):
+    """The settled robot on its rollers, and sunk so far that the chassis box meets the floor too: the same
+    contacts in the same order with the same parameters (friction, solref, solimp, ...) to the last bit."""
+    import mujoco
+
+    cfg = load_full_config(None).replace({"plant": {"model": "mujoco"}})
+    dp = DriveParams.from_config(cfg)
+    rob = draw_robot(cfg, 7, dp)
+    xml = build_mjcf(cfg, drive=dp, robot=rob, drives=rob.drive_params(dp))[0]
+    got = []
+    for text in (xml, _as_filtered(xml)):
+        m = mujoco.MjModel.from_xml_string(text)
+        d = mujoco.MjData(m)
+        for _ in range(50):  # settle onto the rollers
+            mujoco.mj_step(m, d)
+        if chassis_z_m is not None:
+            d.qpos[2] = chassis_z_m
+        mujoco.mj_forward(m, d)
+        got.append(_contacts(m, d))
+    if chassis_z_m is not None:
+        box = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "chassis_box")
+        assert any(int(d.contact[j].geom[1]) == box for j in range(d.ncon))
+    assert len(got[0]) >= 4 and got[0] == got[1]
+
+
+def test_the_pairs_step_the_plant_exactly_as_the_filter_did(monkeypatch):
+    """The plant under a changing command for 1.5 s on the floor: every position and speed equal to the last bit
+    with the pairs and with MuJoCo's filter (the closed-loop figures of the faithful world are unchanged)."""
+    import math
+
+    from mwomr.host_sim.physics import plant as plant_mod
+
+    cfg = load_full_config(None).replace({"plant": {"model": "mujoco"}})
+    states = []
+    for filtered in (False, True):
+        if filtered:
+            monkeypatch.setattr(plant_mod, "build_mjcf", lambda *a, **k: (_as_filtered(build_mjcf(*a, **k)[0]),
+                                                                          build_mjcf(*a, **k)[1]))
+        p = plant_mod.MujocoPlant(cfg, seed=3)
+        for k in range(1500):
+            s = 0.6 * math.sin(2.0 * math.pi * k / 700.0)
+            p.step([s, 0.5, -s, 0.2 - s])
+        states.append((p.data.qpos.copy(), p.data.qvel.copy()))
+    assert np.array_equal(states[0][0], states[1][0]) and np.array_equal(states[0][1], states[1][1])
+    assert abs(states[0][0][0]) + abs(states[0][0][1]) > 0.01  # it moved
+
+
 # Mutants no test can kill (cosmic-ray, tools/mutation/physics_model.toml; tests/mutants.py).
 EQUIVALENT_MUTANTS = [
-    ('_FLOOR_AFFINITY = _ROLLER_TYPE | _CHASSIS_TYPE',
-     '_FLOOR_AFFINITY = _ROLLER_TYPE + _CHASSIS_TYPE',
-     "_ROLLER_TYPE = 2 and _CHASSIS_TYPE = 4 are distinct single bits: their sum is their bitwise or"),
     ('def build_mjcf(cfg: Any, lifted: bool | None = None, drive: DriveParams | None = None,',
      'def build_mjcf(cfg: Any, lifted: bool << None = None, drive: DriveParams | None = None,',
      "an annotation: the module has `from __future__ import annotations`, so annotations are never evaluated"),

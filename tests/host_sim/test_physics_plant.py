@@ -5,6 +5,7 @@ floor, and energy conservation without friction; plus the plant interface (encod
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -398,3 +399,21 @@ def test_equivalent_mutants_name_lines_of_plant() -> None:
     from mutants import check_equivalents
 
     check_equivalents("host_sim/physics/plant.py", EQUIVALENT_MUTANTS)
+
+
+def test_the_world_imports_mujoco_without_its_renderer_and_leaves_the_environment_as_it_was():
+    """A fresh process: load_mujoco gives the module with GLFW not loaded and no MUJOCO_GL left behind; with the
+    user's own MUJOCO_GL set, it is left alone (and MuJoCo loads what it names)."""
+    import subprocess
+    import sys
+
+    code = ("import os, sys\n"
+            "from mwomr.host_sim.physics.plant import load_mujoco\n"
+            "m = load_mujoco()\n"
+            "print(m.__name__, 'glfw' in sys.modules, os.environ.get('MUJOCO_GL'))\n")
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["mujoco", "False", "None"]
+    out = subprocess.run([sys.executable, "-c", code], env={**env, "MUJOCO_GL": "glfw"}, capture_output=True,
+                         text=True, check=True)
+    assert out.stdout.split() == ["mujoco", "True", "glfw"]
