@@ -275,6 +275,11 @@ class DriveTrain:
         self._K = [q.K_out for q in ps]
         self._emf = [q.emf_out for q in ps]
         self._dead = [q.dead_duty for q in ps]
+        self._supply = [q.supply_V for q in ps]
+        self._R = [q.R_ohm for q in ps]
+        self._lim = [q.current_limit_A for q in ps]
+        # The channels :meth:`advance` steps inline: voltage mode with an inductance (the others take _rolled).
+        self._fast = [q.mode == "voltage" and q.L_H > 0.0 for q in ps]
 
     def _prepare(self, h: float) -> None:
         self._h = h
@@ -316,22 +321,40 @@ class DriveTrain:
         if h != self._h:
             self._prepare(h)
         cur, mean_cur, volt = self.current_A, self.mean_current_A, self.voltage_V
-        ps, K, emf, dead = self.ps, self._K, self._emf, self._dead
+        K, emf, dead, supply, R, lims, a, g = (self._K, self._emf, self._dead, self._supply, self._R, self._lim,
+                                              self._a, self._g)
         for k in range(self.n):
-            p = ps[k]
             d = duties[k]
             d = 1.0 if d > 1.0 else (-1.0 if d < -1.0 else d)
             e = emf[k] * omega_out[k]
             i0 = cur[k]
-            if p.mode == "current":
-                i1, im, v = self._step_current_mode(k, d * p.current_limit_A, i0, e, h)
+            if self._fast[k]:
+                # Voltage mode with inductance, inside the current limit: _step_voltage's first branch, inline
+                # (tests/host_sim/test_drivetrain.py holds this path to the rolled one bit for bit).
+                v = bridge_voltage(d, i0, supply[k], dead[k])
+                i_inf = (v - e) / R[k]
+                i1 = i_inf + (i0 - i_inf) * a[k]
+                lim = lims[k]
+                if -lim <= i1 <= lim and -lim <= i0 <= lim:
+                    im = i_inf + (i0 - i_inf) * g[k]
+                else:
+                    i1, im = self._step_voltage(k, v, i0, e, h)
             else:
-                v = bridge_voltage(d, i0, p.supply_V, dead[k])
-                i1, im = self._step_voltage(k, v, i0, e, h)
+                i1, im, v = self._rolled(k, d, i0, e, h)
             cur[k] = i1
             mean_cur[k] = im
             volt[k] = v
             torque_out[k] = K[k] * im
+
+    def _rolled(self, k: int, d: float, i0: float, e: float, h: float) -> tuple[float, float, float]:
+        """Channel k over one step, any mode: (i_end, i_mean, v). The reference the inline path of
+        :meth:`advance` must equal."""
+        p = self.ps[k]
+        if p.mode == "current":
+            return self._step_current_mode(k, d * p.current_limit_A, i0, e, h)
+        v = bridge_voltage(d, i0, p.supply_V, self._dead[k])
+        i1, im = self._step_voltage(k, v, i0, e, h)
+        return i1, im, v
 
     def _step_voltage(self, k: int, v: float, i0: float, e: float, h: float) -> tuple[float, float]:
         """Exact RL step of channel k with the back-EMF held, and the chopper's current limit. Returns

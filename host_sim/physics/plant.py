@@ -157,6 +157,9 @@ class MujocoPlant:
         self._hand = layout.roller_hand
         self.counts_per_rad = self.dp.counts_per_wheel_rev / TAU
 
+        # MuJoCo's array properties build a new numpy view at every access: the hot path keeps one of each.
+        self._qpos, self._qvel, self._qfrc = d.qpos, d.qvel, d.qfrc_applied
+        self._xfrc_chassis = d.xfrc_applied[self._chassis]  # the chassis' row [F_x, F_y, F_z, M_x, M_y, M_z]
         self.drivetrain = DriveTrain(drives, 4)
         self._tq = [0.0] * 4
         self._w_drive = [0.0] * 4
@@ -177,6 +180,7 @@ class MujocoPlant:
         self._noise_k = math.sqrt(1.0 - self._noise_a * self._noise_a)
         self._noise = [rng.gauss(0.0, 1.0) for _ in range(3)]
         self.disturbance = [0.0, 0.0, 0.0]  # [F_x N, F_y N, M_z N*m] in the world frame, last period
+        self._disturbed = self.f_bound_N > 0.0 or self.m_bound_Nm > 0.0
         #: What this seed drew (JSON-ready): the robot, and the chassis disturbance's bounds and phases.
         self.drawn: dict[str, Any] = {**robot.as_dict(), "disturbance_force_N": self.f_bound_N,
                                       "disturbance_torque_Nm": self.m_bound_Nm,
@@ -200,7 +204,7 @@ class MujocoPlant:
         if settle_s > 0.0:
             zeros = [0.0] * 4
             for _ in range(int(round(settle_s / h))):
-                self._substep(zeros, False)
+                self._substep(zeros)
             self._place(start_pose, keep_height=True)
         self.drivetrain.reset()
         d.qvel[:] = 0.0
@@ -232,18 +236,18 @@ class MujocoPlant:
         self._mj.mj_forward(m, d)
 
     def _wrapped_yaw(self) -> float:
-        q = self.data.qpos
         if not self.on_ground:
             return self.pose[2]
+        q = self._qpos
         return _yaw(q.item(3), q.item(4), q.item(5), q.item(6))
 
     # -- the plant interface -----------------------------------------------------------------------------
     def encoder_counts(self, out: MutableSequence[int]) -> None:
         """Total quadrature counts of each motor-shaft encoder since start (unbounded ints)."""
-        q = self.data.qpos
-        k = self.counts_per_rad
+        item, k, at, zero = self._qpos.item, self.counts_per_rad, self._drive_qpos, self._theta0_drive
+        floor = math.floor
         for i in range(4):
-            out[i] = math.floor((q.item(self._drive_qpos[i]) - self._theta0_drive[i]) * k)
+            out[i] = floor((item(at[i]) - zero[i]) * k)
 
     def step(self, duties: Sequence[float]) -> None:
         """Advance one control period with the duties the FPGA applies (each clipped to [-1, 1])."""
@@ -257,74 +261,80 @@ class MujocoPlant:
         else:
             for i in range(4):
                 applied[i] = duties[i]
-        self._disturb()
+        if self._disturbed:
+            self._disturb()
+        # The substeps, with what they touch held in locals (the hot path: Python's attribute look-ups and
+        # MuJoCo's array properties cost as much as the drive train's arithmetic here).
         ts, cs, vs = self._tq_sum, self._i_sum, self._v_sum
         for i in range(4):
             ts[i] = cs[i] = vs[i] = 0.0
+        w, tq, dof = self._w_drive, self._tq, self._drive_dof
+        vel, frc = self._qvel.item, self._qfrc
+        dt = self.drivetrain
+        advance, mc, vv, h = dt.advance, dt.mean_current_A, dt.voltage_V, self.h
+        mj_step, m, d = self._mj.mj_step, self.model, self.data
         for _ in range(self.substeps):
-            self._substep(applied, True)
+            for i in range(4):
+                w[i] = vel(dof[i])
+            advance(applied, w, h, tq)
+            for i in range(4):
+                frc[dof[i]] = tq[i]
+                ts[i] += tq[i]
+                cs[i] += mc[i]
+                vs[i] += vv[i]
+            mj_step(m, d)
         k = 1.0 / self.substeps
+        torque, current, volt = self.torque, self.current_A, self.voltage_V
         for i in range(4):
-            self.torque[i] = ts[i] * k
-            self.current_A[i] = cs[i] * k
-            self.voltage_V[i] = vs[i] * k
+            torque[i] = ts[i] * k
+            current[i] = cs[i] * k
+            volt[i] = vs[i] * k
         self.t += self.period_s
         self._update_outputs()
 
     # -- internals ---------------------------------------------------------------------------------------
-    def _substep(self, duties: Sequence[float], accumulate: bool) -> None:
-        d = self.data
-        qv = d.qvel
-        w, tq, dof = self._w_drive, self._tq, self._drive_dof
+    def _substep(self, duties: Sequence[float]) -> None:
+        """One MuJoCo step with the drive train's torque, nothing recorded (the settling before the start)."""
+        qv, f, w, tq, dof = self._qvel, self._qfrc, self._w_drive, self._tq, self._drive_dof
         for i in range(4):
             w[i] = qv.item(dof[i])
-        dt = self.drivetrain
-        dt.advance(duties, w, self.h, tq)
-        f = d.qfrc_applied
+        self.drivetrain.advance(duties, w, self.h, tq)
         for i in range(4):
             f[dof[i]] = tq[i]
-        if accumulate:
-            ts, cs, vs = self._tq_sum, self._i_sum, self._v_sum
-            mc, vv = dt.mean_current_A, dt.voltage_V
-            for i in range(4):
-                ts[i] += tq[i]
-                cs[i] += mc[i]
-                vs[i] += vv[i]
-        self._mj.mj_step(self.model, d)
+        self._mj.mj_step(self.model, self.data)
 
     def _disturb(self) -> None:
-        if self.f_bound_N <= 0.0 and self.m_bound_Nm <= 0.0:
-            return
         a, k, noise = self._noise_a, self._noise_k, self._noise
         gauss = self.rng.gauss
         for j in range(3):
             noise[j] = a * noise[j] + k * gauss(0.0, 1.0)
         t_mid = self.t + 0.5 * self.period_s
-        share = self._share
+        share, omega, phase = self._share, self._d_omega, self._d_phase
+        f_bound, m_bound = self.f_bound_N, self.m_bound_Nm
         dist = self.disturbance
+        sin, tanh = math.sin, math.tanh
         for j in range(3):
-            unit = (share * math.sin(self._d_omega * t_mid + self._d_phase[j])
-                    + (1.0 - share) * math.tanh(0.5 * noise[j]))
-            dist[j] = unit * (self.f_bound_N if j < 2 else self.m_bound_Nm)
-        xf = self.data.xfrc_applied
-        c = self._chassis
-        xf[c, 0] = dist[0]
-        xf[c, 1] = dist[1]
-        xf[c, 5] = dist[2]
+            unit = share * sin(omega * t_mid + phase[j]) + (1.0 - share) * tanh(0.5 * noise[j])
+            dist[j] = unit * (f_bound if j < 2 else m_bound)
+        xf = self._xfrc_chassis
+        xf[0] = dist[0]
+        xf[1] = dist[1]
+        xf[5] = dist[2]
 
     def _update_outputs(self) -> None:
-        d = self.data
-        q, qv = d.qpos, d.qvel
+        pos, vel = self._qpos.item, self._qvel.item
+        omega, theta, wdof, wq, zero = self.omega, self.theta, self._wheel_dof, self._wheel_qpos, self._theta0_wheel
         for i in range(4):
-            self.omega[i] = qv.item(self._wheel_dof[i])
-            self.theta[i] = q.item(self._wheel_qpos[i]) - self._theta0_wheel[i]
+            omega[i] = vel(wdof[i])
+            theta[i] = pos(wq[i]) - zero[i]
         r = self.r
+        ground, slip = self.ground_speed, self.slip
         if not self.on_ground:
             for i in range(4):
-                self.ground_speed[i] = 0.0
-                self.slip[i] = r * self.omega[i]
+                ground[i] = 0.0
+                slip[i] = r * omega[i]
             return
-        yaw = self._wrapped_yaw()
+        yaw = _yaw(pos(3), pos(4), pos(5), pos(6))
         dy = yaw - self._yaw_prev
         if dy > math.pi:
             dy -= TAU
@@ -332,18 +342,19 @@ class MujocoPlant:
             dy += TAU
         self._yaw_prev = yaw
         pose = self.pose
-        pose[0] = q.item(0)
-        pose[1] = q.item(1)
+        pose[0] = pos(0)
+        pose[1] = pos(1)
         pose[2] += dy
         # Chassis velocity in its own frame: qvel[0:3] is the world-frame velocity of the body origin,
         # qvel[3:6] the angular velocity in the body frame.
         c, s = math.cos(yaw), math.sin(yaw)
-        vx_w, vy_w = qv.item(0), qv.item(1)
+        vx_w, vy_w = vel(0), vel(1)
         vx, vy = c * vx_w + s * vy_w, -s * vx_w + c * vy_w
-        wz = qv.item(5)
+        wz = vel(5)
+        wheel_pos, hand = self._pos, self._hand
         for i in range(4):
-            px, py = self._pos[i]
+            px, py = wheel_pos[i]
             gx, gy = vx - wz * py, vy + wz * px
-            g = gy + self._hand[i] * gx
-            self.ground_speed[i] = g
-            self.slip[i] = r * self.omega[i] - g
+            g = gy + hand[i] * gx
+            ground[i] = g
+            slip[i] = r * omega[i] - g

@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mwomr.host_sim.drivetrain import DriveParams, DriveTrain, LumpedDrive, bridge_voltage, expm
 from mwomr.tools.runs.config import load_full_config
@@ -335,6 +337,41 @@ def test_a_coasting_drive_stops_once_and_stays_stopped():
         d.step([0.0], [0.0])
         ws.append(d.omega[0])
     assert min(ws) > -1e-5 and max(abs(w) for w in ws[-1000:]) < 1e-5
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.lists(st.floats(-1.3, 1.3), min_size=4, max_size=4),
+                          st.lists(st.floats(-40.0, 40.0), min_size=4, max_size=4)), min_size=1, max_size=30),
+       st.sampled_from([1e-3, 2.5e-4]))
+def test_the_inline_voltage_step_is_the_rolled_one_bit_for_bit(steps, h):
+    """DriveTrain.advance steps voltage-mode channels with an inductance inline; every channel also has the
+    rolled path (_rolled: bridge_voltage, then _step_voltage or the current mode). Four unlike channels (nominal,
+    a 0.4 Ohm motor that reaches the 5 A limit, L = 0, current mode) under random duties (beyond +-1 too) and
+    speeds: currents, means, voltages and torques equal to the last bit."""
+    ps = (P, P.replace(R_ohm=0.4, k_t=0.02, k_e=0.02), P.replace(L_H=0.0), P.replace(mode="current"))
+    fast, ref = DriveTrain(ps, 4), DriveTrain(ps, 4)
+    tq = [0.0] * 4
+    for duties, omegas in steps:
+        fast.advance(duties, omegas, h, tq)
+        if ref._h != h:
+            ref._prepare(h)
+        for k in range(4):
+            d = min(1.0, max(-1.0, duties[k]))
+            i1, im, v = ref._rolled(k, d, ref.current_A[k], ref._emf[k] * omegas[k], h)
+            ref.current_A[k], ref.mean_current_A[k], ref.voltage_V[k] = i1, im, v
+            assert tq[k] == ref._K[k] * im
+        assert (fast.current_A, fast.mean_current_A, fast.voltage_V) == (
+            ref.current_A, ref.mean_current_A, ref.voltage_V)
+
+
+def test_the_inline_step_meets_the_current_limit():
+    """The random test's 0.4 Ohm channel is not idle: at full duty from rest its current reaches the 5 A limit, the
+    case the inline path hands to _step_voltage."""
+    dt = DriveTrain(P.replace(R_ohm=0.4, k_t=0.02, k_e=0.02), 1)
+    tq = [0.0]
+    for _ in range(5):
+        dt.advance([1.0], [0.0], 1e-3, tq)
+    assert dt.current_A[0] == P.current_limit_A
+
 
 # Mutants no test can kill (cosmic-ray, tools/mutation/drivetrain.toml; tests/mutants.py).
 EQUIVALENT_MUTANTS = [
