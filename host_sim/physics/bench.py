@@ -109,7 +109,9 @@ def compare(args: Sequence[str], runs: int, before: Path | None,
                 rows[name].append(r)
                 say(f"{name:6s} run {k + 1}/{runs}: wall_s {r['wall_s']:.3f} s, process {r['process_wall_s']:.3f} s "
                     f"wall, {r['cpu_s']:.3f} s CPU, load {r['load_1min']:.1f}")
-    res: dict[str, Any] = {"args": list(args), "runs": runs}
+    # Without a bytecode cache every process compiles the package from source (~0.35 s CPU here): say which.
+    res: dict[str, Any] = {"args": list(args), "runs": runs,
+                           "dont_write_bytecode": bool(os.environ.get("PYTHONDONTWRITEBYTECODE"))}
     for name, rs in rows.items():
         res[name] = {key: summary([r[key] for r in rs]) for key in ("wall_s", "process_wall_s", "cpu_s", "load_1min")}
         res[name]["samples"] = rs
@@ -148,7 +150,9 @@ def breakdown(cfg: Any, periods: int = 3000, repeats: int = 5) -> dict[str, floa
 
 
 def _report(res: dict[str, Any]) -> str:
-    lines = [f"mwomr run {' '.join(res['args'])}: {res['runs']} runs each"]
+    lines = [f"mwomr run {' '.join(res['args'])}: {res['runs']} runs each"
+             + (" (PYTHONDONTWRITEBYTECODE set: each process compiles from source)" if res["dont_write_bytecode"]
+                else "")]
     for name in ("now", "before"):
         if name in res:
             r = res[name]
