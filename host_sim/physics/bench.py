@@ -3,12 +3,12 @@
 ``python -m mwomr.host_sim.physics.bench --runs 5`` runs ``mwomr run --plant mujoco --scenario circle
 --controller ntsm --no-plots`` (Case 2) ``--runs`` times, each in a fresh process, and reports per run the run's own
 ``wall_s`` (metrics.json: the loop with its telemetry written), the process's wall time, its CPU time (user + sys,
-from the children's rusage: the figure that does not depend on the machine's load) and the 1-minute load average
+from the children's rusage: the figure the machine's load disturbs least) and the 1-minute load average
 at its start; then median and p90 of each. ``--before DIR`` also times another checkout of the repository (a
 ``git worktree add /tmp/before <commit>`` copy), interleaved run for run with this one so that both see the same
-load, and prints the ratios now / before of the medians. ``--breakdown`` adds the plant alone, in this process:
-CPU per control period of the bare ``mj_step`` calls and of the plant's Python around them (drive train,
-disturbance, outputs, encoders), medians of 5 repeats.
+load, and prints the ratios now / before of the medians. ``--breakdown`` adds the plant alone (each checkout,
+in fresh processes): CPU per control period of its whole step and of its Python around MuJoCo (drive train,
+disturbance, outputs, encoders: the same steps with ``mj_step`` a no-op), medians of 5 repeats.
 
 A benchmark, not an assertion: nothing here fails on a slow machine.
 """
@@ -29,7 +29,6 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .plant import MujocoPlant, load_mujoco
 
 #: The package's own folder (the repository root: the package is installed from it as ``mwomr``).
 HERE = Path(__file__).resolve().parents[2]
@@ -121,32 +120,69 @@ def compare(args: Sequence[str], runs: int, before: Path | None,
     return res
 
 
-def breakdown(cfg: Any, periods: int = 3000, repeats: int = 5) -> dict[str, float]:
-    """The plant alone under a changing command: CPU per control period [us] of the whole ``step`` and of its bare
-    ``mj_step`` calls (the same number of them on a copy of the same state), medians of ``repeats``."""
-    mujoco = load_mujoco()
+#: One repeat of the breakdown, run in a child process with absolute imports only, so that it measures whichever
+#: checkout ``mwomr`` is on the child's path (the same code for both sides of ``--before``). Prints JSON.
+_BREAKDOWN_CHILD = """
+import json, math, pathlib, sys, time
+import mwomr
+from mwomr.firmware.config import FIRMWARE_SCHEMA, load_config
+from mwomr.host_sim.physics.plant import MujocoPlant
 
-    def drive(plant: MujocoPlant) -> float:
-        duties = [0.0, 0.0, 0.0, 0.0]
-        t0 = time.process_time()
-        for k in range(periods):
-            s = 0.4 * math.sin(2.0 * math.pi * k / 3000.0)
-            duties[0], duties[1], duties[2], duties[3] = s, 0.3, -s, 0.3
-            plant.step(duties)
-        return time.process_time() - t0
+periods = int(sys.argv[1])
+cfg = load_config({"plant": {"model": "mujoco"}},
+                  (FIRMWARE_SCHEMA, pathlib.Path(mwomr.__file__).parent / "host_sim" / "params.toml"))
 
-    whole, bare = [], []
-    for _ in range(repeats):
-        plant = MujocoPlant(cfg, seed=0)
-        m, d = plant.model, plant.data
-        whole.append(drive(plant))
-        t0 = time.process_time()
-        for _ in range(periods * plant.substeps):
-            mujoco.mj_step(m, d)
-        bare.append(time.process_time() - t0)
-    w, b = float(np.median(whole)), float(np.median(bare))
-    k = 1e6 / periods
-    return {"step_us": w * k, "mj_step_us": b * k, "python_us": (w - b) * k, "periods": float(periods)}
+
+class NoStep:  # stands in for the mujoco module: mj_step does nothing, so only the plant's Python is timed
+    @staticmethod
+    def mj_step(m, d):
+        return None
+
+
+def drive(plant):
+    duties, counts = [0.0] * 4, [0] * 4
+    t0 = time.process_time()
+    for k in range(periods):
+        s = 0.4 * math.sin(2.0 * math.pi * k / 3000.0)
+        duties[0], duties[1], duties[2], duties[3] = s, 0.3, -s, 0.3
+        plant.step(duties)
+        plant.encoder_counts(counts)
+    return (time.process_time() - t0) * 1e6 / periods
+
+
+whole = drive(MujocoPlant(cfg, seed=0))
+plant = MujocoPlant(cfg, seed=0)
+plant._mj = NoStep
+print(json.dumps({"step_us": whole, "python_us": drive(plant)}))
+"""
+
+
+def breakdown(periods: int = 3000, repeats: int = 5, before: Path | None = None) -> dict[str, dict[str, float]]:
+    """The plant alone under a changing command, in fresh processes: CPU per control period [us] of its whole
+    ``step`` (with ``encoder_counts``), and of the same steps with ``mj_step`` a no-op (its Python: drive train,
+    disturbance, outputs); MuJoCo's share ``mujoco_us`` is the difference. Medians of ``repeats``, this checkout
+    and ``before`` interleaved. (Back-to-back ``mj_step`` calls on a held state cost less than in the loop, where
+    the forces change every period and the solver iterates more: they would not be the figure.)"""
+    out: dict[str, dict[str, float]] = {}
+    with tempfile.TemporaryDirectory(prefix="mwomr-bench-") as td:
+        paths = {"now": None} if before is None else {"now": None, "before": _checkout_path(before, Path(td))}
+        rows: dict[str, list[dict[str, float]]] = {name: [] for name in paths}
+        for _ in range(repeats):
+            for name, path in paths.items():
+                env = dict(os.environ)
+                if path is not None:
+                    env["PYTHONPATH"] = path
+                p = subprocess.run([sys.executable, "-c", _BREAKDOWN_CHILD, str(periods)], env=env,
+                                   capture_output=True, text=True, check=False)
+                if p.returncode != 0:
+                    tail = (p.stderr.strip().splitlines() or ["(no stderr)"])[-1]
+                    raise RuntimeError(f"the breakdown's child ({name}) exited {p.returncode}: {tail}")
+                rows[name].append(json.loads(p.stdout.strip().splitlines()[-1]))
+    for name, rs in rows.items():
+        w = float(np.median([r["step_us"] for r in rs]))
+        py = float(np.median([r["python_us"] for r in rs]))
+        out[name] = {"step_us": w, "python_us": py, "mujoco_us": w - py, "periods": float(periods)}
+    return out
 
 
 def _report(res: dict[str, Any]) -> str:
@@ -162,10 +198,9 @@ def _report(res: dict[str, Any]) -> str:
     if "ratio_now_over_before" in res:
         lines.append("  now / before (medians): " + ", ".join(
             f"{k} {v:.3f}" for k, v in res["ratio_now_over_before"].items()))
-    if "breakdown" in res:
-        b = res["breakdown"]
-        lines.append(f"  plant alone, CPU per period: step {b['step_us']:.1f} us = mj_step {b['mj_step_us']:.1f} us"
-                     f" + Python {b['python_us']:.1f} us")
+    for name, b in res.get("breakdown", {}).items():
+        lines.append(f"  {name:6s} plant alone, CPU per period (medians): step {b['step_us']:.1f} us = MuJoCo "
+                     f"{b['mujoco_us']:.1f} us + Python {b['python_us']:.1f} us")
     return "\n".join(lines)
 
 
@@ -204,10 +239,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"bench: {exc}", file=sys.stderr)
         return 1
     if a.breakdown:
-        from ...firmware.config import FIRMWARE_SCHEMA, load_config
-
-        cfg = load_config({"plant": {"model": "mujoco"}}, (FIRMWARE_SCHEMA, HERE / "host_sim" / "params.toml"))
-        res["breakdown"] = breakdown(cfg)
+        try:
+            res["breakdown"] = breakdown(before=a.before)
+        except RuntimeError as exc:
+            print(f"bench: {exc}", file=sys.stderr)
+            return 1
     print(json.dumps(res, indent=2) if a.json else _report(res))
     return 0
 

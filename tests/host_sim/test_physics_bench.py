@@ -58,13 +58,10 @@ def test_a_failing_run_says_why(tmp_path):
 
 
 def test_the_breakdown_splits_the_plants_step_into_mujoco_and_python():
-    """Figures per period from CPU time (their order is not asserted: at 60 periods the load decides it)."""
-    b = bench.breakdown(_cfg(), periods=60, repeats=1)
-    assert b["mj_step_us"] > 0.0 and b["step_us"] > 0.0 and b["periods"] == 60.0
-    assert b["python_us"] == pytest.approx(b["step_us"] - b["mj_step_us"])
-
-
-def _cfg():
-    from mwomr.firmware.config import FIRMWARE_SCHEMA, load_config
-
-    return load_config({"plant": {"model": "mujoco"}}, (FIRMWARE_SCHEMA, bench.HERE / "host_sim" / "params.toml"))
+    """Figures per period from CPU time, for this checkout and (the same one again) as 'before' (their sizes are
+    not asserted: at 60 periods the load decides them)."""
+    b = bench.breakdown(periods=60, repeats=1, before=bench.HERE)
+    assert set(b) == {"now", "before"}
+    for row in b.values():
+        assert row["step_us"] > 0.0 and row["python_us"] > 0.0 and row["periods"] == 60.0
+        assert row["mujoco_us"] == pytest.approx(row["step_us"] - row["python_us"])
