@@ -235,15 +235,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         res = compare(run_args, a.runs, a.before, say)
-    except RuntimeError as exc:
+        if a.breakdown:
+            res["breakdown"] = breakdown(before=a.before)
+    except RuntimeError as exc:  # a child run failed: its own last line says why
         print(f"bench: {exc}", file=sys.stderr)
         return 1
-    if a.breakdown:
-        try:
-            res["breakdown"] = breakdown(before=a.before)
-        except RuntimeError as exc:
-            print(f"bench: {exc}", file=sys.stderr)
-            return 1
     print(json.dumps(res, indent=2) if a.json else _report(res))
     return 0
 
