@@ -462,7 +462,9 @@ class NtsmSmoothSection(SectionView, Protocol):
     def noise_share(self) -> float:
         """[1] The layer is at least wide enough that the e_dot noise (edot_noise_*) moves a wheel's command by at most
         this share of what NTSM's switching moves it there, min(kappa*B, drive.supply_voltage_V)
-        (firmware/laws/ntsm_smooth.py). 0.15 keeps the law's promise, TV <= 0.2 x NTSM's, with margin on every seed.
+        (firmware/laws/ntsm_smooth.py). 0.12 keeps the law's promise, TV <= 0.2 x NTSM's at <= 1.5 x its true error,
+        on every seed of the ideal plant (paper's gains) and of the faithful world with beacons (commissioned gains):
+        0.15 left the faithful world's Case 2 at 0.206 on one seed of 20.
         """
 
     @property

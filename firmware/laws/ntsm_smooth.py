@@ -38,10 +38,18 @@ noise moves a wheel by c of what NTSM's switching moves it; the wider of the two
 TV ratio (about proportional to c) against the steady error (about proportional to 1/c); measured on the ideal
 plant with the paper's gains (``smooth_study check --seeds 2 --laws ntsm,ntsm-smooth`` with
 ``[ntsm_smooth] noise_share`` set, worst seed, Case 1 / Case 2): c = 0.2: TV 0.231 / 0.190, error 1.18 / 1.22;
-c = 0.15: TV 0.183 / 0.135, error 1.61 / 1.52 (dead-reckoned). Over seeds 0-19 c = 0.17 gave TV 0.205 / 0.171
-at the worst seed, so c = 0.15 is the default. The dead-reckoned error is not what the promise is judged on: both
-laws hold their own estimate to a few um there, under one encoder count of wheel rim (77 um), and its ratio is
-the quantisation's, 0.8-1.9 from seed to seed at c = 0.17; the true error's ratio was at most 1.09 / 0.95.
+c = 0.15: TV 0.183 / 0.135, error 1.61 / 1.52 (dead-reckoned). The dead-reckoned error is not what the
+promise is judged on: both laws hold their own estimate to a few um there, under one encoder count of wheel rim
+(77 um), and its ratio is the quantisation's, 0.8-2.4 from seed to seed; the true error's is what counts.
+c = 0.12 is the default, from the faithful world: with beacons (``localization.mode = "ekf"``, so that the true
+error is the law's and not the dead reckoning's heading drift) and the commissioned gains, c = 0.15 gave a Case 2
+TV ratio of 0.206 on one seed of 100-119 (0.13: 0.188; 0.12: 0.179). Measured on seeds 100-119, worst seed,
+Case 1 / Case 2 (``smooth_study check --seeds 20 --first-seed 100 --laws ntsm,ntsm-smooth``; for the faithful
+world with ``--plant mujoco --config F``, F a commissioned robot.toml with ``[localization] mode = "ekf"`` added):
+ideal plant, paper's gains: TV 0.146 / 0.125, true error 1.141 / 0.967;
+faithful world, commissioned gains, beacons: TV 0.138 / 0.179, true error 1.094 / 1.068.
+With dead reckoning alone the faithful world's Case 2 true error is the heading drift, which no law sets: NTSM
+against itself with B x 0.95 breaks 1.5 x on some seeds just as this law does (docs/commissioning.md).
 
 **sigma_i, measured** (``python -m mwomr.tools.studies.smooth_study noise --seeds 3``): the closed-loop RMS of
 (estimated - true) e_dot above 20 Hz (a 50 ms moving mean removed: the encoder quantisation the observer lets

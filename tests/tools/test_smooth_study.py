@@ -21,7 +21,7 @@ def test_ntsm_smooth_keeps_its_promise_on_the_ideal_plant_with_the_papers_gains(
     for case in ("lateral", "circle"):
         r = res["cases"][case]
         assert r["faults"] == {"ntsm": 0, "ntsm-smooth": 0}, (case, r["faults"])
-        # The promise, on every seed (measured 0.16-0.18 / 0.12-0.14 with noise_share 0.15)...
+        # The promise, on every seed (seeds 100-119 at noise_share 0.12: TV <= 0.146 / 0.125, true error <= 1.14)...
         assert max(r["tv_ratio_per_seed"]) <= 0.2, (case, r["tv_ratio_per_seed"])
         assert max(r["true_error_ratio_per_seed"]) <= 1.5, (case, r["true_error_ratio_per_seed"])
         assert r["met"]
@@ -114,3 +114,23 @@ def test_in_the_faithful_world_case_2s_true_error_is_the_dead_reckonings_drift()
     null = [got[s, f"{NULL_PREFIX}0.95"]["true_position_m"] / got[s, "ntsm"]["true_position_m"] for s in (5, 9)]
     assert max(null) > 1.5, null  # the same law "fails" the per-seed bound: the ratio is the drift's, not the law's
     assert all(math.isfinite(got[k]["rotation_overcount"]) for k in got)
+
+
+@pytest.mark.slow
+def test_with_beacons_the_faithful_world_keeps_the_promise_on_every_seed():
+    """Issue 21, the faithful world with the commissioned gains and the beacons' fixes fused (``localization.mode =
+    "ekf"``), so that the true error is the laws' and not the dead reckoning's drift: TV <= 0.2 x NTSM's at <= 1.5 x
+    its true error, both cases. Seed 111 is the one where noise_share 0.15 gave a Case 2 TV ratio of 0.206; at 0.12
+    (the default) seeds 103 / 111 measured TV 0.135 / 0.137 (Case 1) and 0.147 / 0.179 (Case 2), true error
+    1.02-1.06 x (``smooth_study check --seeds 20 --first-seed 100``, 2026-12-22)."""
+    pytest.importorskip("mujoco")
+    world = (None, "mujoco")
+    overrides = {**COMMISSIONED, "localization": {"mode": "ekf"}, "beacons": {"enabled": True}}
+    for case in ("lateral", "circle"):
+        for seed in (103, 111):
+            ntsm, smooth = (_one((case, law, seed, overrides, world)) for law in ("ntsm", "ntsm-smooth"))
+            assert ntsm["final_state"] == smooth["final_state"] == "STOPPED", (case, seed)
+            assert smooth["tv_per_s"] <= 0.2 * ntsm["tv_per_s"], (case, seed, smooth["tv_per_s"], ntsm["tv_per_s"])
+            assert smooth["true_position_m"] <= 1.5 * ntsm["true_position_m"], (case, seed, smooth, ntsm)
+            # the fixes hold the drift down: the true error is no longer many times the law's own
+            assert ntsm["true_position_m"] < 10e-3, (case, seed, ntsm["true_position_m"])
