@@ -194,6 +194,13 @@ class WheelSpeedEstimator:
             be[3] += l3 * err
             out[3] = w
             return
+        self._update_counting(counts, out)
+
+    def _update_counting(self, counts: Sequence[int], out: MutableSequence[float]) -> None:
+        """:meth:`update` for the two counting methods, ``diff`` and ``window`` (not the default: the observer's
+        unrolled body stays in :meth:`update` without a call)."""
+        raw, total, last = self.raw, self.total, self.last_delta
+        m = self.method
         for i in range(4):
             c = counts[i] & U32_MASK
             d = ((c - raw[i] + U32_HALF) & U32_MASK) - U32_HALF
