@@ -123,6 +123,7 @@ _VAR_MIN = 1e-10
 _VAR_MAX = 1e6
 _OMEGA_MAX = 1e4  # [rad/s]
 _DT_MAX = 1.0  # [s]
+_NOT_REFUSED = -1  # Localizer._refusal: no FIX_* refusal, the fix goes on to the gate
 
 
 # -- the chi-square quantile (at construction only) --------------------------------------------------------------
@@ -197,6 +198,18 @@ def _rotate(s: Sequence[float], c: float, sn: float, out: MutableSequence[float]
     out[3] = ss * xx + 2.0 * cs * xy + cc * yy
     out[4] = sn * xp + c * yp
     out[5] = pp
+
+
+def _cap_variance(P: MutableSequence[float]) -> None:
+    """Scale a covariance back (in place) when its largest diagonal entry is beyond ``_VAR_MAX``: a scaled positive
+    definite matrix stays one, and the estimate means nothing there anyway."""
+    big = P[0] if P[0] > P[3] else P[3]
+    if P[5] > big:
+        big = P[5]
+    if big > _VAR_MAX:
+        f = _VAR_MAX / big
+        for i in range(6):
+            P[i] *= f
 
 
 def _is_pd(s: Sequence[float]) -> bool:
@@ -340,7 +353,7 @@ class Localizer:
         self._o = [0.0, 0.0, 0.0]  # the odometry chain: eq. 48 from the start pose, never corrected
         self._P = [0.0] * 6  # current covariance, odometry frame
         self._W = [0.0] * 6  # odometry noise since the current epoch's start, odometry frame
-        self._Q = [0.0] * 6
+        self._PW = (self._P, self._W)  # both take the same F . F^T + Q in predict (never rebound: updated in place)
         self._ep_o = [0.0, 0.0, 0.0]  # odometry pose at the current epoch's start
         self._ep_prev = [0.0] * 6  # W of the whole previous epoch (at the current epoch's start)
         self._a_o = [0.0, 0.0, 0.0]  # the anchor: odometry pose, W, epoch parity, step, time, covariance
@@ -353,7 +366,8 @@ class Localizer:
         self._s4 = [0.0] * 6
         self._K = [0.0] * 9  # gain, 3 x m row-major (m <= 3)
         self._Si = [0.0] * 9  # S^-1, m x m
-        self._z = [0.0] * 3
+        self._xj = [0.0] * 3  # the prior mean at the fix's step, map frame
+        self._dX = [0.0] * 3  # the update's increment K nu
         self._nu = [0.0] * 3
         self._R = [0.0] * 6
         self._A = [0.0] * 9  # I - K H
@@ -456,9 +470,7 @@ class Localizer:
         if not (0.0 < dt <= _DT_MAX and abs(u0) <= _OMEGA_MAX and abs(u1) <= _OMEGA_MAX and abs(u2) <= _OMEGA_MAX
                 and abs(u3) <= _OMEGA_MAX and abs(n0) <= _OMEGA_MAX and abs(n1) <= _OMEGA_MAX
                 and abs(n2) <= _OMEGA_MAX and abs(n3) <= _OMEGA_MAX):
-            self.status.inputs_rejected += 1
-            self._update_status(LOC_INPUT_REJECTED)
-            return False
+            return self._reject_inputs()
         o = self._o
         r4 = 0.25 * self.r
         half_T = 0.5 * dt
@@ -505,49 +517,49 @@ class Localizer:
         q_xp = (m0 * gx0 - m1 * gx1 - m2 * gx2 + m3 * gx3) * gp
         q_yp = (m0 * gy0 - m1 * gy1 - m2 * gy2 + m3 * gy3) * gp
         q_pp = mg * gp
-        # P <- F P F^T + Q and W <- F W F^T + Q, F = I + N((dx, dy)): a = -dy, b = dx
+        # P <- F P F^T + Q and W <- F W F^T + Q, F = I + N((dx, dy)): a = -dy, b = dx. One body for both, in place
+        # (a loop over the prebuilt pair, not a call: this runs every cycle).
         a, b = -dy, dx
         aa, bb, ab2 = a * a, b * b, a * b
+        for S in self._PW:
+            xx, xy, xp, yy, yp, pp = S[0], S[1], S[2], S[3], S[4], S[5]
+            S[0] = xx + 2.0 * a * xp + aa * pp + q_xx
+            S[1] = xy + a * yp + b * xp + ab2 * pp + q_xy
+            S[2] = xp + a * pp + q_xp
+            S[3] = yy + 2.0 * b * yp + bb * pp + q_yy
+            S[4] = yp + b * pp + q_yp
+            S[5] = pp + q_pp
         P = self._P
-        xx, xy, xp, yy, yp, pp = P[0], P[1], P[2], P[3], P[4], P[5]
-        P[0] = xx + 2.0 * a * xp + aa * pp + q_xx
-        P[1] = xy + a * yp + b * xp + ab2 * pp + q_xy
-        P[2] = xp + a * pp + q_xp
-        P[3] = yy + 2.0 * b * yp + bb * pp + q_yy
-        P[4] = yp + b * pp + q_yp
-        P[5] = pp + q_pp
-        W = self._W
-        xx, xy, xp, yy, yp, pp = W[0], W[1], W[2], W[3], W[4], W[5]
-        W[0] = xx + 2.0 * a * xp + aa * pp + q_xx
-        W[1] = xy + a * yp + b * xp + ab2 * pp + q_xy
-        W[2] = xp + a * pp + q_xp
-        W[3] = yy + 2.0 * b * yp + bb * pp + q_yy
-        W[4] = yp + b * pp + q_yp
-        W[5] = pp + q_pp
-        big = P[0] if P[0] > P[3] else P[3]
-        if P[5] > big:
-            big = P[5]
-        if big > _VAR_MAX:
-            f = _VAR_MAX / big
-            for i in range(6):
-                P[i] *= f
+        if P[0] > _VAR_MAX or P[3] > _VAR_MAX or P[5] > _VAR_MAX:  # the rare case: the cap's own test decides
+            _cap_variance(P)
         self.t_s += dt
         self._dt = dt
         n = self._n + 1
         self._n = n
         if n - self._ep_n >= self.H:  # a new epoch: W restarts from zero here
-            ep, ee = self._ep_prev, self._ep_o
-            ep[0], ep[1], ep[2], ep[3], ep[4], ep[5] = W[0], W[1], W[2], W[3], W[4], W[5]
-            W[0] = W[1] = W[2] = W[3] = W[4] = W[5] = 0.0
-            ee[0], ee[1], ee[2] = o[0], o[1], o[2]
-            self._ep_n = n
-            self._par ^= 1
+            self._new_epoch(n)
         self._write_entry()
         if n - self._a_n > 2 * self.D:
             self._reanchor(n - self.D)
         self._map_pose()
         self._update_status(0)
         return True
+
+    def _reject_inputs(self) -> bool:
+        """:meth:`predict`'s refusal of inputs beyond the guards: counted and flagged for this cycle, no step."""
+        self.status.inputs_rejected += 1
+        self._update_status(LOC_INPUT_REJECTED)
+        return False
+
+    def _new_epoch(self, n: int) -> None:
+        """Start the epoch of step ``n``: keep the whole previous epoch's W, restart W from zero, flip the parity."""
+        W, o = self._W, self._o
+        ep, ee = self._ep_prev, self._ep_o
+        ep[0], ep[1], ep[2], ep[3], ep[4], ep[5] = W[0], W[1], W[2], W[3], W[4], W[5]
+        W[0] = W[1] = W[2] = W[3] = W[4] = W[5] = 0.0
+        ee[0], ee[1], ee[2] = o[0], o[1], o[2]
+        self._ep_n = n
+        self._par ^= 1
 
     def _update_status(self, extra: int) -> None:
         st = self.status
@@ -613,13 +625,7 @@ class Localizer:
         """Carry the anchor forward to step n while no fix comes (its covariance from the old anchor's)."""
         P = self._s2
         self._cov_at(n, P)
-        big = P[0] if P[0] > P[3] else P[3]
-        if P[5] > big:
-            big = P[5]
-        if big > _VAR_MAX:
-            f = _VAR_MAX / big
-            for k in range(6):
-                P[k] *= f
+        _cap_variance(P)
         self._set_anchor_from_entry(n)
         aP = self._a_P
         aP[0], aP[1], aP[2], aP[3], aP[4], aP[5] = P[0], P[1], P[2], P[3], P[4], P[5]
@@ -690,7 +696,29 @@ class Localizer:
         return res
 
     def _fix(self, t_meas: float, x: float, y: float, psi: Optional[float], R: Sequence[float]) -> int:
+        """:meth:`fix`'s steps in order: refuse what cannot be fused, the prior and the innovation at the fix's
+        history step, S^-1 and the gate, the Joseph update, and the new map-from-odometry transform."""
         m = 2 if psi is None else 3
+        refusal = self._refusal(t_meas, x, y, psi, R, m)
+        if refusal != _NOT_REFUSED:
+            return refusal
+        j = self._find(t_meas)
+        self._prior_and_innovation(j, x, y, psi)
+        if not self._invert_S(m):
+            return FIX_NUMERIC
+        nis = self._nis(m)
+        self.status.last_nis = nis
+        if not nis <= self.gate[m]:
+            return FIX_GATED
+        if not self._joseph(m):
+            return FIX_NUMERIC
+        self._move_transform(j, t_meas)
+        return FIX_ACCEPTED
+
+    def _refusal(self, t_meas: float, x: float, y: float, psi: Optional[float], R: Sequence[float],
+                 m: int) -> int:
+        """Copy R into the scratch ``_R`` (the psi entries made neutral without psi) and check the fix: a
+        ``FIX_*`` refusal (invalid, future, too old, out of order), or ``_NOT_REFUSED``."""
         Rm = self._R
         for i in range(6):
             Rm[i] = R[i]
@@ -714,28 +742,31 @@ class Localizer:
             return FIX_TOO_OLD
         if t_meas <= self._t_fix:
             return FIX_OUT_OF_ORDER
-        j = self._find(t_meas)
-        H = self.H
-        ij = j % H
+        return _NOT_REFUSED
+
+    def _prior_and_innovation(self, j: int, x: float, y: float, psi: Optional[float]) -> None:
+        """The prior at history step j, X_j = T o_j (into ``_xj``) and P_j (map) = Rz (F_ja P_a F_ja^T + W_ja)
+        Rz^T (into ``_s2``), and the innovation nu = z - H X_j (into ``_nu``, the heading wrapped)."""
+        oj = 3 * (j % self.H)
         ho = self._h_o
-        oj = 3 * ij
         ojx, ojy, ojp = ho[oj], ho[oj + 1], ho[oj + 2]
-        # prior at j: X_j = T o_j, P_j (map) = Rz (F_ja P_a F_ja^T + W_ja) Rz^T
         Pj = self._s1
         self._cov_at(j, Pj)
         c, s = self._tc, self._ts
-        Pm = self._s2
-        _rotate(Pj, c, s, Pm)
-        xj = self._tx + c * ojx - s * ojy
-        yj = self._ty + s * ojx + c * ojy
-        pj = self._tp + ojp
+        _rotate(Pj, c, s, self._s2)
+        X = self._xj
+        X[0] = xj = self._tx + c * ojx - s * ojy
+        X[1] = yj = self._ty + s * ojx + c * ojy
+        X[2] = pj = self._tp + ojp
         nu = self._nu
         nu[0] = x - xj
         nu[1] = y - yj
         if psi is not None:
             nu[2] = wrap_angle(psi - pj)
-        # S = H P H^T + R (m x m, full storage in M), S^-1 into Si, NIS
-        M, Si = self._M, self._Si
+
+    def _invert_S(self, m: int) -> bool:
+        """S = H P_j H^T + R (m x m, full storage in ``_M``) and S^-1 into ``_Si``; False when det S <= 0."""
+        Pm, Rm, M, Si = self._s2, self._R, self._M, self._Si
         # full 3 x 3 views of Pm and Rm: index map of the 6-entry storage
         M[0] = Pm[0] + Rm[0]
         M[1] = Pm[1] + Rm[1]
@@ -744,43 +775,51 @@ class Localizer:
         if m == 2:
             det = M[0] * M[4] - M[1] * M[1]
             if not det > 0.0:
-                return FIX_NUMERIC
+                return False
             Si[0] = M[4] / det
             Si[1] = -M[1] / det
             Si[2] = -M[1] / det
             Si[3] = M[0] / det
-            nis = nu[0] * (Si[0] * nu[0] + Si[1] * nu[1]) + nu[1] * (Si[2] * nu[0] + Si[3] * nu[1])
-        else:
-            s_xp = Pm[2] + Rm[2]
-            s_yp = Pm[4] + Rm[4]
-            s_pp = Pm[5] + Rm[5]
-            a, b_, c_, d, e, f = M[0], M[1], s_xp, M[4], s_yp, s_pp  # [[a b c] [b d e] [c e f]]
-            c00 = d * f - e * e
-            c01 = c_ * e - b_ * f
-            c02 = b_ * e - c_ * d
-            det = a * c00 + b_ * c01 + c_ * c02
-            if not det > 0.0:
-                return FIX_NUMERIC
-            inv = 1.0 / det
-            Si[0] = c00 * inv
-            Si[1] = c01 * inv
-            Si[2] = c02 * inv
-            Si[3] = Si[1]
-            Si[4] = (a * f - c_ * c_) * inv
-            Si[5] = (b_ * c_ - a * e) * inv
-            Si[6] = Si[2]
-            Si[7] = Si[5]
-            Si[8] = (a * d - b_ * b_) * inv
-            nis = 0.0
-            for r_ in range(3):
-                acc = 0.0
-                for q in range(3):
-                    acc += Si[3 * r_ + q] * nu[q]
-                nis += nu[r_] * acc
-        st = self.status
-        st.last_nis = nis
-        if not nis <= self.gate[m]:
-            return FIX_GATED
+            return True
+        s_xp = Pm[2] + Rm[2]
+        s_yp = Pm[4] + Rm[4]
+        s_pp = Pm[5] + Rm[5]
+        a, b_, c_, d, e, f = M[0], M[1], s_xp, M[4], s_yp, s_pp  # [[a b c] [b d e] [c e f]]
+        c00 = d * f - e * e
+        c01 = c_ * e - b_ * f
+        c02 = b_ * e - c_ * d
+        det = a * c00 + b_ * c01 + c_ * c02
+        if not det > 0.0:
+            return False
+        inv = 1.0 / det
+        Si[0] = c00 * inv
+        Si[1] = c01 * inv
+        Si[2] = c02 * inv
+        Si[3] = Si[1]
+        Si[4] = (a * f - c_ * c_) * inv
+        Si[5] = (b_ * c_ - a * e) * inv
+        Si[6] = Si[2]
+        Si[7] = Si[5]
+        Si[8] = (a * d - b_ * b_) * inv
+        return True
+
+    def _nis(self, m: int) -> float:
+        """The normalised innovation squared nu^T S^-1 nu [1], from ``_nu`` and ``_Si``."""
+        nu, Si = self._nu, self._Si
+        if m == 2:
+            return nu[0] * (Si[0] * nu[0] + Si[1] * nu[1]) + nu[1] * (Si[2] * nu[0] + Si[3] * nu[1])
+        nis = 0.0
+        for r_ in range(3):
+            acc = 0.0
+            for q in range(3):
+                acc += Si[3 * r_ + q] * nu[q]
+            nis += nu[r_] * acc
+        return nis
+
+    def _joseph(self, m: int) -> bool:
+        """K = P H^T S^-1, the state increment K nu (into ``_dX``) and, in Joseph form, P_j+ (map, into ``_s3``);
+        False when P_j+ lost positive definiteness to rounding."""
+        Pm, Rm, Si, nu = self._s2, self._R, self._Si, self._nu
         # full 3 x 3 copies of P_j and R (row-major) for the products below
         Pf, Rf = self._Pf, self._Rf
         Pf[0], Pf[1], Pf[2] = Pm[0], Pm[1], Pm[2]
@@ -804,6 +843,8 @@ class Localizer:
             dxj += K[q] * nu[q]
             dyj += K[m + q] * nu[q]
             dpj += K[2 * m + q] * nu[q]
+        dX = self._dX
+        dX[0], dX[1], dX[2] = dxj, dyj, dpj
         # Joseph: P+ = A P A^T + K R K^T with A = I - K H (B = A P, then B A^T; C = K R, then C K^T)
         A, B = self._A, self._B
         for r_ in range(3):
@@ -827,25 +868,27 @@ class Localizer:
                 for t in range(m):
                     acc += C[3 * r_ + t] * K[m * q + t]
                 Pn[_IDX[3 * r_ + q]] = acc
-        if not _is_pd(Pn):
-            return FIX_NUMERIC
-        # the new map-from-odometry transform: T' o_j = X_j+
-        xn, yn, pn = xj + dxj, yj + dyj, pj + dpj
+        return _is_pd(Pn)
+
+    def _move_transform(self, j: int, t_meas: float) -> None:
+        """Fuse: the new map-from-odometry transform T' with T' o_j = X_j+, the anchor moved to j with P_j+ (in
+        T''s odometry frame), the current covariance P_k = F_kj P_j+ F_kj^T + W_kj, the fix's time."""
+        oj = 3 * (j % self.H)
+        ho, X, dX = self._h_o, self._xj, self._dX
+        ojx, ojy, ojp = ho[oj], ho[oj + 1], ho[oj + 2]
+        xn, yn, pn = X[0] + dX[0], X[1] + dX[1], X[2] + dX[2]
         tp = pn - ojp
         c2, s2 = cos(tp), sin(tp)
         self._tp, self._tc, self._ts = tp, c2, s2
         self._tx = xn - (c2 * ojx - s2 * ojy)
         self._ty = yn - (s2 * ojx + c2 * ojy)
-        # the anchor moves to j with P_j+ in the odometry frame of T'
         self._set_anchor_from_entry(j)
-        _rotate(Pn, c2, -s2, self._a_P)
-        # P_k = F_kj P_j+ F_kj^T + W_kj (odometry frame)
+        _rotate(self._s3, c2, -s2, self._a_P)
         self._cov_at(self._n, self._P)
         self._t_fix = t_meas
         self._t_fix_ok = t_meas
         self._fused_any = True
         self._map_pose()
-        return FIX_ACCEPTED
 
 
 # index of (row, col) of a symmetric 3 x 3 in the 6-entry storage
