@@ -147,6 +147,14 @@ class ControlLoop:
         self.estimator = WheelSpeedEstimator(cfg)
         self.safety = SafetyMachine()
         self.ring = ring if ring is not None else TelemetryRing(int(cfg.telemetry.ring_rows))
+        self._take_limits(cfg)
+        self._build_localization(cfg, hal, reference)
+        self._build_buffers(cfg, reference)
+        self._reset_cycle_state(hal)
+
+    # -- construction, in named steps (every list the cycle touches is built here, never in a cycle) --------------
+    def _take_limits(self, cfg: Config) -> None:
+        """The period, the geometry and the drive, and the safety limits converted once into loop periods."""
         self.T = float(cfg.loop.period_s)
         self.r = float(cfg.robot.r_m)
         self.ab = float(cfg.robot.a_m + cfg.robot.b_m)
@@ -169,6 +177,8 @@ class ControlLoop:
         # An encoder jump worth more than twice the speed limit in one period is a glitch, not motion.
         self.glitch_counts = glitch_counts(self.speed_limit, self.T, cfg.encoder.counts_per_rev)
 
+    def _build_localization(self, cfg: Config, hal: HalLike, reference: Reference) -> None:
+        """The EKF, the fix source the HAL declares, and the slow-down's rate state."""
         # Localisation (see the module docstring). The filter is built in both modes (its buffers are all made
         # here); it runs only in "ekf" mode. Its start pose is the dead reckoning's, at t = -T (cycle 0 integrates
         # the first step).
@@ -181,6 +191,8 @@ class ControlLoop:
         self.ref_rate = 1.0  # d(reference time)/dt [1]: 1, or on its way to slow_fraction while REQ_SLOW
         self.ref_lag_s = 0.0  # loop time minus reference time [s] (exactly 0 until the first slow-down)
 
+    def _build_buffers(self, cfg: Config, reference: Reference) -> None:
+        """The cycle's buffers: counts, speeds, the odometry calibration's, pose, reference, law output, duties."""
         self.counts = [0, 0, 0, 0]
         self.speed = [0.0] * 4
         self.prev_speed = [0.0] * 4
@@ -204,6 +216,9 @@ class ControlLoop:
         self.applied = [0.0] * 4  # voltage commanded last cycle [V], after saturation, for the observer
         self.truth = [NAN] * 7
         self.zeros = [0.0] * 4
+
+    def _reset_cycle_state(self, hal: HalLike) -> None:
+        """The cycle's state before the first cycle: indices, flags, the stale and overrun bookkeeping, counters."""
         self.k = 0  # cycle index
         self.flags = 0
         self.stale_run = 0  # loop periods since the last fresh reading (0 when this one is fresh)
