@@ -212,24 +212,18 @@ class BeaconStreamParser:
         code = ring[(k + 2) & m] | (ring[(k + 3) & m] << 8)
         self.code = code
         self.timestamp_ms = self._u32(k + 5)
+        # The two position packets differ in their field widths only: signed 32-bit mm, or signed 16-bit cm.
         if code == CODE_POSITION_MM:
-            x = self._u32(k + 9)
-            y = self._u32(k + 13)
-            x = x - 0x100000000 if x & 0x80000000 else x
-            y = y - 0x100000000 if y & 0x80000000 else y
-            self.x_m = x * 0.001
-            self.y_m = y * 0.001
-            flags = ring[(k + 21) & m]
-            orient = ring[(k + 23) & m] | (ring[(k + 24) & m] << 8)
+            x, y, half, scale, at_flags = self._u32(k + 9), self._u32(k + 13), 0x80000000, 0.001, k + 21
         else:
             x = ring[(k + 9) & m] | (ring[(k + 10) & m] << 8)
             y = ring[(k + 11) & m] | (ring[(k + 12) & m] << 8)
-            x = x - 0x10000 if x & 0x8000 else x
-            y = y - 0x10000 if y & 0x8000 else y
-            self.x_m = x * 0.01
-            self.y_m = y * 0.01
-            flags = ring[(k + 15) & m]
-            orient = ring[(k + 17) & m] | (ring[(k + 18) & m] << 8)
+            half, scale, at_flags = 0x8000, 0.01, k + 15
+        # two's complement of the field's width (2 * half), then its unit
+        self.x_m = (x - 2 * half if x & half else x) * scale
+        self.y_m = (y - 2 * half if y & half else y) * scale
+        flags = ring[at_flags & m]
+        orient = ring[(at_flags + 2) & m] | (ring[(at_flags + 3) & m] << 8)
         # tenths of a degree -> rad (pi / 1800)
         self.heading_rad = (orient & 0x0FFF) * 0.0017453292519943296
         return not flags & FLAG_UNAVAILABLE
