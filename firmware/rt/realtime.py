@@ -275,6 +275,14 @@ class RealtimeSettings:
         return MonotonicClock(period_s, spin_s=self.spin_us * 1e-6, lateness_capacity=lateness_capacity)
 
     # -- enter / exit ------------------------------------------------------------------------------------------
+    def _libc_with(self, step: str, function: str) -> Any:
+        """The C library where it has ``function`` (Linux only); else None, with ``step`` reported degraded."""
+        lib = libc() if IS_LINUX else None
+        if lib is None or not hasattr(lib, function):
+            self._degraded(step, f"{function} is not available on this platform")
+            return None
+        return lib
+
     def _degraded(self, step: str, reason: str) -> None:
         self.report[step] = f"degraded: {reason}"
         if self.strict:
@@ -353,9 +361,8 @@ class RealtimeSettings:
         if not self.mlock:
             self.report["mlock"] = "off"
             return
-        lib = libc() if IS_LINUX else None
-        if lib is None or not hasattr(lib, "mlockall"):
-            self._degraded("mlock", "mlockall is not available on this platform")
+        lib = self._libc_with("mlock", "mlockall")
+        if lib is None:
             return
         flags = MCL_CURRENT | MCL_FUTURE
         note = "MCL_CURRENT | MCL_FUTURE"
@@ -408,9 +415,8 @@ class RealtimeSettings:
         if self.timer_slack_ns <= 0:
             self.report["timer_slack"] = "off"
             return
-        lib = libc() if IS_LINUX else None
-        if lib is None or not hasattr(lib, "prctl"):
-            self._degraded("timer_slack", "prctl is not available on this platform")
+        lib = self._libc_with("timer_slack", "prctl")
+        if lib is None:
             return
         z = ctypes.c_ulong(0)  # prctl's arguments are unsigned longs: never pass a bare 32-bit int
         old = lib.prctl(PR_GET_TIMERSLACK, z, z, z, z)

@@ -312,6 +312,25 @@ def test_a_cpu_outside_the_allowed_set_degrades():
     assert report["affinity"].startswith("degraded:") and os.sched_getaffinity(0) == allowed
 
 
+@pytest.mark.parametrize("have", ["nothing", "no mlockall, no prctl"])
+def test_a_c_library_without_the_function_degrades_mlock_and_timer_slack_with_its_name(monkeypatch, have):
+    """Both steps need one C function each (mlockall, prctl); without the library, or without the function in it,
+    each degrades naming its function, and calls nothing."""
+
+    class Bare:  # a C library that has neither function
+        pass
+
+    monkeypatch.setattr(rt, "IS_LINUX", True)
+    monkeypatch.setattr(rt, "libc", lambda: None if have == "nothing" else Bare())
+    s = rt.RealtimeSettings(mlock=True, timer_slack_ns=1000)
+    report = s.enter()
+    s.exit()
+    assert report["mlock"] == "degraded: mlockall is not available on this platform", report
+    assert report["timer_slack"] == "degraded: prctl is not available on this platform", report
+    with pytest.raises(rt.RealtimeError, match="realtime mlock: mlockall is not available"):
+        rt.RealtimeSettings(mlock=True, strict=True).enter()
+
+
 def test_run_enters_after_start_collects_at_safe_points_and_exits_before_finish():
     events: list[str] = []
     loop = _loopback_loop(make_reference("circle", CFG))
