@@ -430,11 +430,9 @@ class TelemetrySink:
         return st.rows_dropped
 
 
-def close_hal(hal: Any) -> None:
-    """Close a HAL (``Hal.close``: zeros out, deactivate, release the device); a HAL without ``close`` has none."""
-    close = getattr(hal, "close", None)
-    if callable(close):
-        close()
+def close_hal(hal: HalLike) -> None:
+    """Close a HAL (``Hal.close``: zeros out, deactivate, release the device)."""
+    hal.close()
 
 
 def run(
@@ -497,7 +495,7 @@ def summarize(app: App, stopped_by: Optional[str], sink: Any = None,
         stopped_by=stopped_by, events=dict(loop.counters), overruns=int(app.clock.overruns),
         telemetry_rows=rows, telemetry_dropped=dropped, law=loop.law_name,
         scenario_duration_s=float(app.reference.duration_s), realtime=dict(report) if report is not None else None,
-        fault_t_s=loop.fault_t_s, fault_detail=getattr(app.hal, "device_fault_text", "") or None,
+        fault_t_s=loop.fault_t_s, fault_detail=app.hal.device_fault_text or None,
         pose_valid=loop.pose_valid, telemetry=account, interrupted_phase=phase if stopped_by else None,
         **freshness(app))
 
@@ -523,7 +521,7 @@ def zero_outputs(cfg: Config, hal_factory: Optional[HalFactory] = None) -> str:
         hal.configure()
     finally:
         close_hal(hal)
-    return str(getattr(hal, "name", type(hal).__name__))
+    return str(hal.name)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -581,7 +579,7 @@ def _main(args: argparse.Namespace, guard: StopOnSignals, hal_factory: Optional[
     assert out is not None
     try:
         out.mkdir(parents=True, exist_ok=True)
-        sink = telemetry_sink(cfg, out, app.realtime is not None, bool(getattr(app.hal, "has_truth", False)))
+        sink = telemetry_sink(cfg, out, app.realtime is not None, bool(app.hal.has_truth))
     except (OSError, ValueError) as exc:
         close_hal(app.hal)
         return _error(f"--out {out}: {exc}")

@@ -82,6 +82,9 @@ class HalLike(Protocol):
     device_fault: bool  # the device reported a fault of its own (a driver node in FAULT, a FPGA error)
     device_fault_reason: FaultReason  # what the loop faults with then: HAL_ERROR or COMMAND_ERRORS
     outputs_disabled: bool  # disable_outputs() was called (the loop's FAULT) and not yet undone
+    device_fault_text: str  # what the device said of its fault ("" without one)
+    count_epoch: int  # incremented when the counters start again from another origin (a driver node rebooted)
+    name: str  # the backend's registered name
 
     def configure(self) -> None: ...
     def activate(self) -> None: ...
@@ -92,6 +95,7 @@ class HalLike(Protocol):
     def read_truth(self, out: MutableSequence[float]) -> bool: ...
     def disable_outputs(self) -> None: ...
     def enable_outputs(self) -> None: ...
+    def close(self) -> None: ...
 
     #: The declared capability: True where :meth:`read_position_fix` can return fixes (``mwomr.hal.base.Hal``).
     position_fixes: bool
@@ -226,9 +230,7 @@ class ControlLoop:
         self._gap = 1  # periods this cycle's fresh reading spans since the one before (1 without a gap)
         self._limited = False  # this cycle's saturation reached the drive limit (the flag waits for write())
         self.pose_valid = True  # False once the dead reckoning stopped integrating in FAULT (motion went unmeasured)
-        # A HAL without a device of its own (a test's stand-in) has no device fault to look at.
-        self._device = hal if hasattr(hal, "device_fault") else None
-        self._epoch = getattr(hal, "count_epoch", 0)
+        self._epoch = hal.count_epoch  # the counters' origin the estimator was seeded from (HalLike.count_epoch)
         self.counters = {  # event counters for metrics (updated in place, never rebuilt)
             "stale_cycles": 0,
             "held_cycles": 0,
@@ -308,14 +310,12 @@ class ControlLoop:
             self._gap = tick - self._fresh_tick
             self._fresh_tick = tick
             self.stale_run = 0
-            dev = self._device
-            if dev is not None:
-                epoch = getattr(dev, "count_epoch", 0)
-                if epoch != self._epoch:
-                    # The counters restarted from another origin (a node rebooted during a ride-through): the
-                    # jump is not motion, so the estimator starts again from this reading.
-                    self._epoch = epoch
-                    self._reseed = True
+            epoch = self.hal.count_epoch
+            if epoch != self._epoch:
+                # The counters restarted from another origin (a node rebooted during a ride-through): the jump is
+                # not motion, so the estimator starts again from this reading.
+                self._epoch = epoch
+                self._reseed = True
         else:
             # Time since the last fresh reading, in periods: missed periods count, so the limit is a time.
             c = self.counters
@@ -430,11 +430,10 @@ class ControlLoop:
         safety = self.safety
         sp, prev = self.speed, self.prev_speed
         prev[0], prev[1], prev[2], prev[3] = sp[0], sp[1], sp[2], sp[3]
-        dev = self._device
-        if dev is not None:
-            fault = device_fault(dev.device_fault, dev.device_fault_reason)
-            if fault:
-                safety.fault(fault)
+        hal = self.hal
+        fault = device_fault(hal.device_fault, hal.device_fault_reason)
+        if fault:
+            safety.fault(fault)
         if missed:
             fault = missed_periods(missed, self.max_missed)
             if fault:
