@@ -82,6 +82,9 @@ class HalLike(Protocol):
     device_fault: bool  # the device reported a fault of its own (a driver node in FAULT, a FPGA error)
     device_fault_reason: FaultReason  # what the loop faults with then: HAL_ERROR or COMMAND_ERRORS
     outputs_disabled: bool  # disable_outputs() was called (the loop's FAULT) and not yet undone
+    device_fault_text: str  # what the device said of its fault ("" without one)
+    count_epoch: int  # incremented when the counters start again from another origin (a driver node rebooted)
+    name: str  # the backend's registered name
 
     def configure(self) -> None: ...
     def activate(self) -> None: ...
@@ -92,6 +95,7 @@ class HalLike(Protocol):
     def read_truth(self, out: MutableSequence[float]) -> bool: ...
     def disable_outputs(self) -> None: ...
     def enable_outputs(self) -> None: ...
+    def close(self) -> None: ...
 
     #: The declared capability: True where :meth:`read_position_fix` can return fixes (``mwomr.hal.base.Hal``).
     position_fixes: bool
@@ -147,6 +151,14 @@ class ControlLoop:
         self.estimator = WheelSpeedEstimator(cfg)
         self.safety = SafetyMachine()
         self.ring = ring if ring is not None else TelemetryRing(int(cfg.telemetry.ring_rows))
+        self._take_limits(cfg)
+        self._build_localization(cfg, hal, reference)
+        self._build_buffers(cfg, reference)
+        self._reset_cycle_state(hal)
+
+    # -- construction, in named steps (every list the cycle touches is built here, never in a cycle) --------------
+    def _take_limits(self, cfg: Config) -> None:
+        """The period, the geometry and the drive, and the safety limits converted once into loop periods."""
         self.T = float(cfg.loop.period_s)
         self.r = float(cfg.robot.r_m)
         self.ab = float(cfg.robot.a_m + cfg.robot.b_m)
@@ -169,6 +181,8 @@ class ControlLoop:
         # An encoder jump worth more than twice the speed limit in one period is a glitch, not motion.
         self.glitch_counts = glitch_counts(self.speed_limit, self.T, cfg.encoder.counts_per_rev)
 
+    def _build_localization(self, cfg: Config, hal: HalLike, reference: Reference) -> None:
+        """The EKF, the fix source the HAL declares, and the slow-down's rate state."""
         # Localisation (see the module docstring). The filter is built in both modes (its buffers are all made
         # here); it runs only in "ekf" mode. Its start pose is the dead reckoning's, at t = -T (cycle 0 integrates
         # the first step).
@@ -181,6 +195,8 @@ class ControlLoop:
         self.ref_rate = 1.0  # d(reference time)/dt [1]: 1, or on its way to slow_fraction while REQ_SLOW
         self.ref_lag_s = 0.0  # loop time minus reference time [s] (exactly 0 until the first slow-down)
 
+    def _build_buffers(self, cfg: Config, reference: Reference) -> None:
+        """The cycle's buffers: counts, speeds, the odometry calibration's, pose, reference, law output, duties."""
         self.counts = [0, 0, 0, 0]
         self.speed = [0.0] * 4
         self.prev_speed = [0.0] * 4
@@ -204,6 +220,9 @@ class ControlLoop:
         self.applied = [0.0] * 4  # voltage commanded last cycle [V], after saturation, for the observer
         self.truth = [NAN] * 7
         self.zeros = [0.0] * 4
+
+    def _reset_cycle_state(self, hal: HalLike) -> None:
+        """The cycle's state before the first cycle: indices, flags, the stale and overrun bookkeeping, counters."""
         self.k = 0  # cycle index
         self.flags = 0
         self.stale_run = 0  # loop periods since the last fresh reading (0 when this one is fresh)
@@ -211,9 +230,7 @@ class ControlLoop:
         self._gap = 1  # periods this cycle's fresh reading spans since the one before (1 without a gap)
         self._limited = False  # this cycle's saturation reached the drive limit (the flag waits for write())
         self.pose_valid = True  # False once the dead reckoning stopped integrating in FAULT (motion went unmeasured)
-        # A HAL without a device of its own (a test's stand-in) has no device fault to look at.
-        self._device = hal if hasattr(hal, "device_fault") else None
-        self._epoch = getattr(hal, "count_epoch", 0)
+        self._epoch = hal.count_epoch  # the counters' origin the estimator was seeded from (HalLike.count_epoch)
         self.counters = {  # event counters for metrics (updated in place, never rebuilt)
             "stale_cycles": 0,
             "held_cycles": 0,
@@ -293,14 +310,12 @@ class ControlLoop:
             self._gap = tick - self._fresh_tick
             self._fresh_tick = tick
             self.stale_run = 0
-            dev = self._device
-            if dev is not None:
-                epoch = getattr(dev, "count_epoch", 0)
-                if epoch != self._epoch:
-                    # The counters restarted from another origin (a node rebooted during a ride-through): the
-                    # jump is not motion, so the estimator starts again from this reading.
-                    self._epoch = epoch
-                    self._reseed = True
+            epoch = self.hal.count_epoch
+            if epoch != self._epoch:
+                # The counters restarted from another origin (a node rebooted during a ride-through): the jump is
+                # not motion, so the estimator starts again from this reading.
+                self._epoch = epoch
+                self._reseed = True
         else:
             # Time since the last fresh reading, in periods: missed periods count, so the limit is a time.
             c = self.counters
@@ -415,11 +430,10 @@ class ControlLoop:
         safety = self.safety
         sp, prev = self.speed, self.prev_speed
         prev[0], prev[1], prev[2], prev[3] = sp[0], sp[1], sp[2], sp[3]
-        dev = self._device
-        if dev is not None:
-            fault = device_fault(dev.device_fault, dev.device_fault_reason)
-            if fault:
-                safety.fault(fault)
+        hal = self.hal
+        fault = device_fault(hal.device_fault, hal.device_fault_reason)
+        if fault:
+            safety.fault(fault)
         if missed:
             fault = missed_periods(missed, self.max_missed)
             if fault:
