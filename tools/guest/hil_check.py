@@ -124,11 +124,12 @@ def _cli(args: list[str], timeout_s: float) -> dict[str, Any]:
         print(proc.stderr, file=sys.stderr)
         raise SystemExit(f"hil_check: mwomr {' '.join(args)} failed with status {proc.returncode}")
     print(f"      mwomr {args[0]}: {time.monotonic() - t0:.1f} s wall", flush=True)
-    return json.loads(proc.stdout)
+    metrics: dict[str, Any] = json.loads(proc.stdout)
+    return metrics
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="tools/guest/hil_check.py", description=__doc__.split("\n")[0])
+def _parse(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="tools/guest/hil_check.py", description=(__doc__ or "").split("\n")[0])
     p.add_argument("--duration", type=float, default=3.0, metavar="S", help="simulated run time [s] (default 3)")
     p.add_argument("--seed", type=int, default=7, help="plant seed (default 7)")
     p.add_argument("--channel", default="vcan0", help="socketcan netdev (default vcan0)")
@@ -146,47 +147,32 @@ def main(argv: list[str] | None = None) -> int:
                 "can.beacon_frame with can.secoc on")
     if not args.duration > 0:
         p.error(f"--duration {args.duration}: must be > 0 [s]")
+    return args
 
-    import can
-    import cantools
 
+def _refusal(args: argparse.Namespace) -> str | None:
+    """Why the check cannot run here (exit status 2), or None."""
     from mwomr.hal.can import socketcan_unavailable_reason
-    from mwomr.hal.can.protocol import CMD_IDS, FEEDBACK_IDS, STATUS_IDS
-    from mwomr.hal.can.secoc.endpoints import SYNC_CONFIRM_IDS, SYNC_REQUEST_IDS, SYNC_RESPONSE_IDS
-    from mwomr.hal.can.protocol.beacon import BEACON_ID
-
-    ekf = args.localization == "ekf"
-    beacon_ids = {BEACON_ID} if ekf else set()
 
     reason = socketcan_unavailable_reason(args.channel)
     if reason is not None:
-        print(f"hil_check: socketcan {args.channel} unavailable: {reason}", file=sys.stderr)
-        return 2
-    candump = shutil.which("candump")
-    if candump is None:
-        print("hil_check: no candump here: apt-get install can-utils", file=sys.stderr)
-        return 2
-    out = args.out.resolve()
-    if out.exists():
-        shutil.rmtree(out)
-    out.mkdir(parents=True)
-    common = ["--scenario", "circle", "--controller", "ntsm", "--seed", str(args.seed), "--duration",
-              str(args.duration), "--no-plots", "--localization", args.localization]
-    hil_cfg = TCG_BOUNDS
-    key_dir = None
-    if args.secoc:
-        import tempfile
+        return f"hil_check: socketcan {args.channel} unavailable: {reason}"
+    if shutil.which("candump") is None:
+        return "hil_check: no candump here: apt-get install can-utils"
+    if args.secoc and not _fd_mtu_ok(args.channel):
+        return (f"hil_check: {args.channel} cannot carry CAN FD frames (MTU below 72): "
+                f"ip link set {args.channel} mtu 72")
+    return None
 
-        # Not under --out: the key guard refuses a key file in a folder others may write, anywhere up its path,
-        # and the project's own folders are whatever the clone was given; the temporary folder is private (0700).
-        key_dir = tempfile.TemporaryDirectory(prefix="mwomr-hil-check-")
-        key_file, hil_cfg = secoc_config(Path(key_dir.name))
-        print(f"      SecOC: keys {key_file}, configuration {hil_cfg}", flush=True)
-        if not _fd_mtu_ok(args.channel):
-            print(f"hil_check: {args.channel} cannot carry CAN FD frames (MTU below 72): "
-                  f"ip link set {args.channel} mtu 72", file=sys.stderr)
-            return 2
+
+def _capture_hil(args: argparse.Namespace, out: Path, common: list[str], hil_cfg: Path) -> dict[str, Any]:
+    """``mwomr hil`` over the channel inside a candump capture that provably covers it (a probe frame before and
+    after); its metrics. The capture is ``out/candump.log``."""
+    import can
+
     capture = out / "candump.log"
+    candump = shutil.which("candump")
+    assert candump is not None  # _refusal checked it
     probe_bus = can.Bus(interface="socketcan", channel=args.channel)
     t0 = time.monotonic()
     with open(capture, "w") as fh:
@@ -216,20 +202,29 @@ def main(argv: list[str] | None = None) -> int:
         if dump.poll() is None:
             os.killpg(dump.pid, signal.SIGTERM)
         dump.wait(10)
-    if ekf:  # in this process: the loopback HAL with the frame's resolution (mwomr run has no such switch)
+    return hil
+
+
+def _loopback(args: argparse.Namespace, out: Path, common: list[str]) -> dict[str, Any]:
+    """The loopback run with the same seed and duration: its metrics."""
+    if args.localization == "ekf":  # in this process: the loopback HAL with the frame's resolution
         from mwomr.host_sim.can_beacon import frame_quantised_loopback
         from mwomr.tools.runs.config import load_host_config
         from mwomr.tools.runs.runner import run_case
 
         t_lb = time.monotonic()
-        lb = run_case(load_host_config(TCG_BOUNDS, None, "ekf"), "circle", "ntsm", hal="loopback", seed=args.seed,
-                      duration_s=args.duration, hal_factory=frame_quantised_loopback).metrics
+        lb: dict[str, Any] = run_case(load_host_config(TCG_BOUNDS, None, "ekf"), "circle", "ntsm", hal="loopback",
+                                      seed=args.seed, duration_s=args.duration,
+                                      hal_factory=frame_quantised_loopback).metrics
         print(f"      loopback, fixes at the frame's resolution: {time.monotonic() - t_lb:.1f} s wall", flush=True)
-    else:
-        lb = _cli(["run", "--hal", "loopback", "--out", str(out / "loopback"), *common, "--config", str(TCG_BOUNDS)],
-                  args.timeout)
+        return lb
+    return _cli(["run", "--hal", "loopback", "--out", str(out / "loopback"), *common, "--config", str(TCG_BOUNDS)],
+                args.timeout)
 
-    chk = Checks()
+
+def _check_runs(chk: Checks, args: argparse.Namespace, hil: dict[str, Any], lb: dict[str, Any], capture: Path,
+                refused_genuine: int) -> bool:
+    """Both runs' end, cycles, the HIL's rejections and the metrics against loopback; True when bit for bit equal."""
     drops = [line for line in capture.read_text().splitlines() if "DROPCOUNT" in line]
     chk(not drops, f"candump's socket dropped no frame ({len(drops)} DROPCOUNT reports"
                    + (f": {drops[-1].strip()}" if drops else "") + ")")
@@ -240,10 +235,11 @@ def main(argv: list[str] | None = None) -> int:
     chk(hil["cycles"] == lb["cycles"] == n, f"cycles: hil {hil['cycles']}, loopback {lb['cycles']}, expected {n}")
     # A start-up request answered late (a loaded machine, TCG) is resent; the answer to the first then comes after
     # the second was sent and is refused as stale: a genuine frame, counted apart (sync_stale), not a rejection.
-    late_sync = sum(n["sync_stale"] for n in (hs.get("secoc") or {}).get("nodes", []))
-    chk(hs["stale_reads"] == 0 and hs["rejected"] - late_sync == 0 and hs["send_errors"] == 0,
-        f"hil: stale {hs['stale_reads']}, rejected {hs['rejected']} ({late_sync} late sync responses), "
-        f"send errors {hs['send_errors']}, "
+    # So are the late and superseded genuine data frames the offline check proved the firmware refused.
+    late_sync = sum(node["sync_stale"] for node in (hs.get("secoc") or {}).get("nodes", []))
+    chk(hs["stale_reads"] == 0 and hs["rejected"] - late_sync - refused_genuine == 0 and hs["send_errors"] == 0,
+        f"hil: stale {hs['stale_reads']}, rejected {hs['rejected']} ({late_sync} late sync responses, "
+        f"{refused_genuine} late or superseded genuine frames), send errors {hs['send_errors']}, "
         f"own echoes {hs['own_echoes']}; round trip p50 {hs['round_trip_us']['p50']:.0f} us, "
         f"p99 {hs['round_trip_us']['p99']:.0f} us")
     chk(hil.get("node_exit_status") == 0, f"node process exit status {hil.get('node_exit_status')}")
@@ -256,13 +252,23 @@ def main(argv: list[str] | None = None) -> int:
             chk(rel <= REL_TOL, f"{block}.{axis}: vcan0 {a:.9g}, loopback {b:.9g}, difference {100 * rel:.4f} % "
                                 f"(limit {100 * REL_TOL:g} %)")
     print(f"      vcan0 and loopback metrics {'are equal, bit for bit' if equal else 'differ'}", flush=True)
+    return equal
 
-    # The capture, decoded with the DBC.
-    dbc = "mwomr_fd.dbc" if args.secoc else "mwomr.dbc"
+
+def _decode_capture(chk: Checks, capture: Path, secoc: bool, beacon_ids: set[int]
+                    ) -> tuple[list[tuple[float, int, bytes, str]], Counter[int]]:
+    """The capture's frames (the probes left out), each decoded with the DBC; with their count by ID."""
+    import cantools
+
+    from mwomr.hal.can.protocol import CMD_IDS, FEEDBACK_IDS, STATUS_IDS
+    from mwomr.hal.can.secoc.endpoints import SYNC_CONFIRM_IDS, SYNC_REQUEST_IDS, SYNC_RESPONSE_IDS
+
+    dbc = "mwomr_fd.dbc" if secoc else "mwomr.dbc"
     db = cantools.database.load_file(str(PROJECT_DIR / "hal" / "can" / "protocol" / dbc))
+    assert isinstance(db, cantools.database.can.Database)  # a .dbc file loads as a CAN database
     frames = [f for f in read_candump(capture) if f[1] != PROBE_ID]
     ids = {*CMD_IDS, *FEEDBACK_IDS, *STATUS_IDS}
-    if args.secoc:
+    if secoc:
         ids |= {*SYNC_REQUEST_IDS, *SYNC_RESPONSE_IDS, *SYNC_CONFIRM_IDS}
     names: Counter[str] = Counter()
     by_id: Counter[int] = Counter()
@@ -277,12 +283,18 @@ def main(argv: list[str] | None = None) -> int:
     chk(undecodable == 0 and set(by_id) <= ids | beacon_ids,
         f"candump: {len(frames)} frames, all decoded with {dbc} ({undecodable} not): "
         + ", ".join(f"{k} {v}" for k, v in sorted(names.items())))
-    if args.secoc:
-        _check_macs(chk, capture, out / "hil" / "ntsm" / "frames.log", key_file, hil)
-        assert key_dir is not None
-        key_dir.cleanup()
+    return frames, by_id
+
+
+def _check_counts(chk: Checks, hil: dict[str, Any], log: list[tuple[float, int, bytes, str]], by_id: Counter[int],
+                  refused_by_id: Counter[int], ekf: bool) -> None:
+    """Per ID: what candump captured, what each side says it sent, accepted and refused (the late and superseded
+    genuine frames the firmware refused, ``refused_by_id``), and frames.log against hal_stats."""
+    from mwomr.hal.can.protocol import CMD_IDS, FEEDBACK_IDS, STATUS_IDS
+    from mwomr.hal.can.protocol.beacon import BEACON_ID
+
+    hs = hil["hal_stats"]
     node = hil["node"]["stats"]["nodes"]
-    log = read_candump(out / "hil" / "ntsm" / "frames.log")
     fw_tx = Counter(i for _, i, _, d in log if d == "T")
     fw_rx = Counter(i for _, i, _, d in log if d == "R")
     for k in range(len(CMD_IDS)):
@@ -290,12 +302,12 @@ def main(argv: list[str] | None = None) -> int:
         chk(by_id[c] == hs["command_pairs"] == fw_tx[c] == node[k]["commands_accepted"],
             f"0x{c:03X} DRV{k}_Command: candump {by_id[c]}, firmware sent {fw_tx[c]} "
             f"({hs['command_pairs']} pairs), node {k} accepted {node[k]['commands_accepted']}")
-        chk(by_id[f] == node[k]["feedback_sent"] and fw_rx[f] == hs["nodes"][k]["feedback_accepted"],
-            f"0x{f:03X} DRV{k}_Feedback: candump {by_id[f]}, node {k} sent {node[k]['feedback_sent']}, "
-            f"firmware received {fw_rx[f]} (accepted {hs['nodes'][k]['feedback_accepted']})")
-        chk(by_id[s] == node[k]["status_sent"] and fw_rx[s] == hs["nodes"][k]["status_accepted"],
-            f"0x{s:03X} DRV{k}_Status: candump {by_id[s]}, node {k} sent {node[k]['status_sent']}, "
-            f"firmware received {fw_rx[s]} (accepted {hs['nodes'][k]['status_accepted']})")
+        for ident, what, sent in ((f, "Feedback", "feedback_sent"), (s, "Status", "status_sent")):
+            took = hs["nodes"][k][f"{what.lower()}_accepted"]
+            chk(by_id[ident] == node[k][sent] and fw_rx[ident] == took + refused_by_id[ident],
+                f"0x{ident:03X} DRV{k}_{what}: candump {by_id[ident]}, node {k} sent {node[k][sent]}, "
+                f"firmware received {fw_rx[ident]} (accepted {took}, refused as late or superseded "
+                f"{refused_by_id[ident]})")
     if ekf:
         sent, got = hil["node"]["stats"]["beacon"]["sent"], hs["beacon"]
         chk(by_id[BEACON_ID] == sent == fw_rx[BEACON_ID] == got["delivered"] == got["results"]["OK"] > 0,
@@ -304,7 +316,13 @@ def main(argv: list[str] | None = None) -> int:
     chk(sum(fw_tx.values()) == hs["frames_sent"] and sum(fw_rx.values()) == hs["frames_received"],
         f"frames.log: {sum(fw_tx.values())} sent, {sum(fw_rx.values())} received; hal_stats "
         f"{hs['frames_sent']} sent, {hs['frames_received']} received")
-    # Frame by frame: what the firmware received is what was on the bus, with the kernel's own timestamp.
+
+
+def _check_frames(chk: Checks, frames: list[tuple[float, int, bytes, str]], log: list[tuple[float, int, bytes, str]],
+                  beacon_ids: set[int]) -> None:
+    """Frame by frame: what the firmware received is what was on the bus, with the kernel's own timestamp."""
+    from mwomr.hal.can.protocol import FEEDBACK_IDS, STATUS_IDS
+
     captured: dict[tuple[int, bytes], list[float]] = {}
     for t, i, d, _ in frames:
         captured.setdefault((i, d), []).append(t)
@@ -321,9 +339,55 @@ def main(argv: list[str] | None = None) -> int:
         window = [f for f in frames if f[1] in rx_ids and t_first - TS_TOL_S <= f[0] <= t_last + TS_TOL_S]
         chk(len(window) == len(data_rx), f"frames of the feedback and status IDs on the bus while the firmware "
                                          f"listened: {len(window)}, received {len(data_rx)} (none lost)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parse(argv)
+    from mwomr.hal.can.protocol.beacon import BEACON_ID
+
+    ekf = args.localization == "ekf"
+    beacon_ids = {BEACON_ID} if ekf else set()
+    why_not = _refusal(args)
+    if why_not is not None:
+        print(why_not, file=sys.stderr)
+        return 2
+    out = args.out.resolve()
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    common = ["--scenario", "circle", "--controller", "ntsm", "--seed", str(args.seed), "--duration",
+              str(args.duration), "--no-plots", "--localization", args.localization]
+    hil_cfg = TCG_BOUNDS
+    key_dir = None
+    if args.secoc:
+        import tempfile
+
+        # Not under --out: the key guard refuses a key file in a folder others may write, anywhere up its path,
+        # and the project's own folders are whatever the clone was given; the temporary folder is private (0700).
+        key_dir = tempfile.TemporaryDirectory(prefix="mwomr-hil-check-")
+        key_file, hil_cfg = secoc_config(Path(key_dir.name))
+        print(f"      SecOC: keys {key_file}, configuration {hil_cfg}", flush=True)
+    capture = out / "candump.log"
+    frames_log = out / "hil" / "ntsm" / "frames.log"
+    try:
+        hil = _capture_hil(args, out, common, hil_cfg)
+        lb = _loopback(args, out, common)
+        chk = Checks()
+        refused_by_id: Counter[int] = Counter()
+        if args.secoc:  # first, while the keys are there: every MAC, and which refusals were of genuine frames
+            refused_by_id = _check_macs(chk, capture, frames_log, key_file, hil)
+    finally:
+        if key_dir is not None:
+            key_dir.cleanup()
+    equal = _check_runs(chk, args, hil, lb, capture, sum(refused_by_id.values()))
+    frames, by_id = _decode_capture(chk, capture, args.secoc, beacon_ids)
+    log = read_candump(frames_log)
+    _check_counts(chk, hil, log, by_id, refused_by_id, ekf)
+    _check_frames(chk, frames, log, beacon_ids)
     summary = {"duration_s": args.duration, "seed": args.seed, "secoc": args.secoc,
                "localization": args.localization, "equal_bit_for_bit": equal,
                "candump_by_id": {f"0x{i:03X}": by_id[i] for i in sorted(by_id)},
+               "refused_genuine_by_id": {f"0x{i:03X}": refused_by_id[i] for i in sorted(refused_by_id)},
                "hil_steady_state_rms": hil["steady_state_rms"], "loopback_steady_state_rms": lb["steady_state_rms"],
                "passed": chk.ok, "checks": chk.lines}
     (out / "check.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -339,33 +403,72 @@ def _fd_mtu_ok(channel: str) -> bool:
         return False
 
 
-def _check_macs(chk: Checks, capture: Path, frames_log: Path, key_file: Path, hil: dict[str, Any]) -> None:
-    """Every secured frame of the capture and of the firmware's frames.log, whole and with its MAC right."""
+def _check_macs(chk: Checks, capture: Path, frames_log: Path, key_file: Path, hil: dict[str, Any]) -> Counter[int]:
+    """Every secured frame of the capture and of the firmware's frames.log, whole and with its MAC right, and the
+    firmware's own counts reconciled with the offline check of its frames.log; returns, by ID, the frames the
+    firmware refused that the check proved genuine (late or superseded)."""
     import can
 
     from mwomr.hal.can.secoc import load_key_file
-    from mwomr.hal.can.secoc.logcheck import verify_frames
     from mwomr.hal.can.secoc.secured import layout_by_id
 
     ring = load_key_file(key_file)
+    logs = {}
     for name, path in (("candump", capture), ("frames.log", frames_log)):
         msgs = [m for m in can.LogReader(str(path)) if m.arbitration_id != PROBE_ID]
         whole = sum(1 for m in msgs if m.is_fd and len(m.data) == layout_by_id(m.arbitration_id).length)
-        chk(whole == len(msgs) and msgs, f"{name}: {whole} of {len(msgs)} frames are CAN FD frames of their "
-                                         "layout's full length")
-        res = verify_frames(msgs, ring)
-        bad = {k: {r: n for r, n in v.items() if r != "OK"} for k, v in res.items()}
-        bad = {k: v for k, v in bad.items() if v}
-        ok = sum(v.get("OK", 0) for v in res.values())
-        chk(not bad and ok == len(msgs), f"{name}: every MAC verifies with the keys ({ok} of {len(msgs)} OK"
-                                         + (f"; not OK: {bad}" if bad else "") + ")")
+        chk(whole == len(msgs) and bool(msgs), f"{name}: {whole} of {len(msgs)} frames are CAN FD frames of their "
+                                               "layout's full length")
+        logs[name] = msgs
     sec = hil["hal_stats"].get("secoc") or {}
-    for n, node in enumerate(sec.get("nodes", [])):
+    return secured_frame_checks(chk, logs["candump"], logs["frames.log"], ring, sec.get("nodes", []))
+
+
+def secured_frame_checks(chk: Checks, capture: list[Any], frames_log: list[Any], ring: Any,
+                         fw_nodes: list[dict[str, Any]]) -> Counter[int]:
+    """The MAC checks of a secured run (no I/O: the frames and the firmware's ``hal_stats.secoc.nodes``).
+
+    * Every frame of the capture and of frames.log verifies, or is a genuine frame a receiver must refuse (late:
+      reordered on the way or replayed; superseded: of the session a repeated exchange replaced), counted apart;
+    * the firmware's own counts agree with the check of its frames.log (:func:`~mwomr.hal.can.secoc.logcheck.
+      reconcile`): it accepted exactly what the check accepts and refused exactly the late and superseded frames;
+    * every sync response the firmware refused answered a request it had already superseded.
+
+    Returns the late and superseded frames of frames.log by ID (what the firmware refused of genuine frames).
+    """
+    from mwomr.hal.can.secoc.logcheck import CORRECT_REFUSALS, LATE, SUPERSEDED, reconcile, unexplained, verify_frames
+    from mwomr.hal.can.secoc.secured import LAYOUTS
+
+    ids = {m.name: m.frame_id for m in LAYOUTS}
+    refused: Counter[int] = Counter()
+    for name, msgs in (("candump", capture), ("frames.log", frames_log)):
+        res = verify_frames(msgs, ring)
+        bad = unexplained(res)
+        ok = sum(v.get("OK", 0) for v in res.values())
+        genuine = {k: {r: v[r] for r in CORRECT_REFUSALS if v.get(r)} for k, v in res.items()}
+        genuine = {k: v for k, v in genuine.items() if v}
+        n_genuine = sum(sum(v.values()) for v in genuine.values())
+        chk(not bad and ok + n_genuine == len(msgs),
+            f"{name}: every MAC verifies with the keys ({ok} of {len(msgs)} OK, {n_genuine} genuine frames refused "
+            f"as {LATE} or {SUPERSEDED}" + (f": {genuine}" if genuine else "") + (f"; not OK: {bad}" if bad else "")
+            + ")")
+        if name == "frames.log":
+            for k, v in genuine.items():
+                refused[ids[k]] += sum(v.values())
+            fw = {}
+            for n, node in enumerate(fw_nodes):
+                fw[f"DRV{n}_Feedback"] = node["feedback"]
+                fw[f"DRV{n}_Status"] = node["status"]
+            lines = reconcile(res, fw)
+            chk(not lines, "the firmware's secured receivers accepted exactly what the check accepts and refused "
+                           "only late or superseded genuine frames: "
+                + ("; ".join(lines) if lines else ", ".join(f"{k} {dict(v)}" for k, v in sorted(fw.items()))))
+    for n, node in enumerate(fw_nodes):
         late = sum(v for k, v in node["sync_response"].items() if k != "OK")
-        chk(set(node["feedback"]) == set(node["status"]) == {"OK"} and late == node["sync_stale"],
-            f"DRV{n}: the firmware's secured receivers took every feedback ({node['feedback']}) and status "
-            f"({node['status']}) frame; sync responses {node['sync_response']} over {node['sync_requests']} "
-            f"request(s), the {late} refused all answers to a request already superseded ({node['sync_stale']})")
+        chk(late == node["sync_stale"],
+            f"DRV{n}: sync responses {node['sync_response']} over {node['sync_requests']} request(s), the {late} "
+            f"refused all answers to a request already superseded ({node['sync_stale']})")
+    return refused
 
 
 if __name__ == "__main__":

@@ -504,7 +504,7 @@ def _pdeathsig_and_setsid() -> None:
         pass
 
 
-def kill_group(proc: subprocess.Popen, grace_s: float = 2.0) -> None:
+def kill_group(proc: subprocess.Popen[bytes], grace_s: float = 2.0) -> None:
     """SIGTERM to ``proc``'s process group, SIGKILL after ``grace_s``; reaps ``proc``."""
     for sig, wait_s in ((signal.SIGTERM, grace_s), (signal.SIGKILL, 10.0)):
         try:
@@ -561,7 +561,7 @@ def run_guest(
     res = GuestResult(status=EXIT_UNAVAILABLE)
     caught: list[int] = []
 
-    started_proc: list[subprocess.Popen] = []
+    started_proc: list[subprocess.Popen[bytes]] = []
 
     def on_signal(signum: int, _frame: object) -> None:
         caught.append(signum)
