@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import pytest
 
+from mwomr.hal.can.hook import FrameHook
 from mwomr.hal.can.protocol.e2e import data_id_seed
 from mwomr.hal.can.secoc import generate_key_file, load_key_file
 from mwomr.hal.can.secoc.keys import KeyRing
@@ -275,3 +276,155 @@ def test_a_repeated_confirm_or_response_rekeys_nothing(ring):
     res = check(link, ring)
     assert res["DRV0_Feedback"] == {"OK": 4, LATE: 1}, res
     assert res["DRV0_SyncConfirm (no matching response)"] == {"BAD_FRESHNESS": 1}
+
+
+# --- The same on the HAL and the simulated nodes (host reproduction of the guest's run) --------------------------
+# The firmware's CanHal and the driver nodes over python-can's virtual bus, the frames.log written by the HAL's
+# FrameRecorder and read back with python-can; a hook on the node side (between its codec and the bus) holds
+# DRV0's status frames and hands them on after a later frame, so that they reach the bus, the firmware and its log
+# out of order, as socketcan's per-CPU receive queues handed them on in the guest.
+
+
+class HoldStatus(FrameHook):
+    """A node-side hook: holds DRV0's status frames from the ``first``-th on (``count`` of them, or every
+    one until the release) and hands them on, in order, right after the first later frame ``release`` matches."""
+
+    def __init__(self, first: int, release, count: int | None = None) -> None:
+        self.first, self.release, self.count = first, release, count
+        self.statuses = 0
+        self.held: list = []
+        self.go = False
+        self.done = False
+
+    def tx(self, msg, now_s):
+        import copy
+
+        if msg.arbitration_id == 0x170 and not self.done and not self.go:
+            self.statuses += 1
+            if self.statuses >= self.first and (self.count is None or len(self.held) < self.count):
+                m = copy.copy(msg)
+                m.data = bytearray(msg.data)  # the node reuses its message: keep a copy
+                self.held.append(m)
+                return None
+        if self.held and not self.go and self.release(msg):
+            self.go = True
+        return msg
+
+    def tx_pending(self, now_s):
+        if self.go and self.held:
+            m = self.held.pop(0)
+            self.done = not self.held
+            return m
+        return None
+
+
+def _run(tmp_path, hook, cycles: int = 120, forge_at: int | None = None):
+    """A secured lockstep run with ``hook`` on the nodes; (frames.log read back, the HAL's secoc stats, ring)."""
+    import os
+
+    can = pytest.importorskip("can")
+    from mwomr.firmware.references import make_reference
+    from mwomr.firmware.rt.clock import LockstepClock
+    from mwomr.hal.can import CanHal, FrameRecorder
+    from mwomr.hal.can.secoc.endpoints import fw_receive_ids, node_receive_ids
+    from mwomr.host_sim.driver_node import DriverNodes
+    from mwomr.host_sim.world import make_world
+    from mwomr.tools.runs.config import load_full_config
+
+    kf = generate_key_file(tmp_path / "keys.toml")
+    cfg = load_full_config(None).replace({"can": {"secoc": True, "key_file": str(kf)}})
+    ch = f"secoc-logcheck-{os.getpid()}-{tmp_path.name}"
+
+    def filters(ids):
+        return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]
+
+    fw_bus = can.Bus(interface="virtual", channel=ch, can_filters=filters(fw_receive_ids(True)))
+    node_bus = can.Bus(interface="virtual", channel=ch, can_filters=filters(node_receive_ids(True)))
+    spoof = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+    nodes = DriverNodes(cfg, node_bus, make_world(cfg, 0, make_reference("circle", cfg).start_pose), hook=hook)
+    nodes.poll(0.0)
+    hal = CanHal(cfg, LockstepClock(cfg.loop.period_s), bus=fw_bus, pump=nodes.poll)
+    path = tmp_path / "frames.log"
+    writer = can.Logger(str(path))
+    hal.recorder = FrameRecorder(writer, 8192, "vcan0")
+    try:
+        hal.configure()
+        hal.activate()
+        counts = [0] * 4
+        for i in range(cycles):
+            hal.write([0.1, -0.2, 0.3, -0.4])
+            hal.read(counts)
+            hal.wait_tick()
+            if forge_at is not None and i == forge_at:
+                data = bytes(nodes.nodes[0].st_msg.data)  # the last status DRV0 sent
+                spoof.send(can.Message(arbitration_id=0x170, data=_forge_next(data), is_fd=True,
+                                       bitrate_switch=True, is_extended_id=False))
+        stats = hal.stats()["secoc"]
+    finally:
+        hal.close()
+        writer.stop()
+        for b in (fw_bus, node_bus, spoof):
+            b.shutdown()
+    return list(can.LogReader(str(path))), stats, load_key_file(kf)
+
+
+def _forge_next(genuine: bytes) -> bytes:
+    """A status frame at the next freshness value after ``genuine``'s, with a MAC guessed: what a sender without the
+    key can make (CRC and counter right)."""
+    lay = layout_by_id(0x170)
+    buf = bytearray(genuine)
+    fv = (buf[lay.fv_offset] | buf[lay.fv_offset + 1] << 8) + 1
+    buf[lay.fv_offset], buf[lay.fv_offset + 1] = fv & 0xFF, (fv >> 8) & 0xFF
+    buf[1] = (buf[1] & 0xF0) | (fv & 0x0F)
+    for k in range(4):
+        buf[lay.mac_offset + k] ^= 0xA5
+    buf[0] = frame_crc(data_id_seed(lay.data_id), buf, lay.length)
+    return bytes(buf)
+
+
+def _firmware(stats) -> dict[str, dict[str, int]]:
+    return {f"DRV{n}_{what.capitalize()}": node[what] for n, node in enumerate(stats["nodes"])
+            for what in ("feedback", "status")}
+
+
+def test_host_run_with_a_status_frame_overtaken_passes_as_one_late_refusal(tmp_path):
+    """DRV0's third status frame is handed on after its fourth: the firmware takes the fourth and refuses the
+    third (BAD_FRESHNESS); the check of the firmware's frames.log finds it late, and agrees with the firmware."""
+    hook = HoldStatus(3, lambda m: m.arbitration_id == 0x170, count=1)
+    frames, stats, ring = _run(tmp_path, hook)
+    assert hook.done, "the held frame was handed on"
+    assert stats["nodes"][0]["status"].get("BAD_FRESHNESS") == 1, stats["nodes"][0]
+    res = verify_frames(frames, ring)
+    assert res["DRV0_Status"].get(LATE) == 1 and SUPERSEDED not in res["DRV0_Status"], res["DRV0_Status"]
+    assert unexplained(res) == {}
+    assert reconcile(res, _firmware(stats)) == []
+
+
+def test_host_run_with_a_repeated_exchange_passes_its_superseded_frames(tmp_path):
+    """DRV0's status frames after its first confirm are held until its next SyncResponse: the firmware, without
+    CmdSynced for 0.1 s, runs the exchange again, and then receives the first session's frames after the second
+    response. It refuses them; the check finds them superseded (not late, not OK) and agrees."""
+    hook = HoldStatus(1, lambda m: m.arbitration_id == 0x190)
+    frames, stats, ring = _run(tmp_path, hook)
+    node = stats["nodes"][0]
+    assert hook.done and node["sessions"] == 2 and node["sync_restarts"] >= 1, node
+    refused = node["status"].get("BAD_FRESHNESS", 0)
+    assert refused >= 1, node
+    res = verify_frames(frames, ring)
+    assert res["DRV0_Status"].get(SUPERSEDED) == refused and LATE not in res["DRV0_Status"], res["DRV0_Status"]
+    assert res["DRV0_SyncConfirm"] == {"OK": 2}
+    assert unexplained(res) == {}
+    assert reconcile(res, _firmware(stats)) == []
+
+
+def test_host_run_with_a_forged_status_frame_fails(tmp_path):
+    """The same overtaken-frame run with a forged DRV0 status frame sent by a third party: the firmware refuses it
+    (BAD_MAC), the check finds it verifies under no key, and the check fails."""
+    hook = HoldStatus(3, lambda m: m.arbitration_id == 0x170, count=1)
+    frames, stats, ring = _run(tmp_path, hook, forge_at=60)
+    assert stats["nodes"][0]["status"].get("BAD_MAC") == 1, stats["nodes"][0]
+    res = verify_frames(frames, ring)
+    assert res["DRV0_Status"].get("BAD_MAC") == 1 and res["DRV0_Status"].get(LATE) == 1, res["DRV0_Status"]
+    assert unexplained(res) == {"DRV0_Status": {"BAD_MAC": 1}}
+    lines = reconcile(res, _firmware(stats))
+    assert len(lines) == 2 and "BAD_MAC" in lines[0], lines
