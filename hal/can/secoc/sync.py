@@ -97,6 +97,16 @@ def sync_layouts(node: int) -> SyncLayouts:
         raise ValueError(f"node = {node!r}: no sync messages (nodes 0 and 1)") from None
 
 
+def _checked_layouts(node: int, request: SecuredTx | SecuredRx, confirm: SecuredTx | SecuredRx,
+                     response: SecuredTx | SecuredRx) -> SyncLayouts:
+    """``node``'s sync layouts, once each side's request, confirm and response endpoints are of them (ValueError)."""
+    lay = sync_layouts(node)
+    for obj, want in ((request, lay.request), (confirm, lay.confirm), (response, lay.response)):
+        if obj.layout != want:
+            raise ValueError(f"node {node}: {obj.layout.name} given where {want.name} belongs")
+    return lay
+
+
 def _same(a: bytearray | bytes, data: bytes | bytearray | memoryview, at: int) -> bool:
     return all(a[i] == data[at + i] for i in range(NONCE_BYTES))
 
@@ -185,10 +195,7 @@ class SyncInitiator:
                              "timeout_s < inf [s]")
         if not retry_max_s == retry_max_s or retry_max_s <= 0.0:  # NaN or not positive
             raise ValueError(f"sync retry_max_s = {retry_max_s!r}: must be > 0 [s]")
-        lay = sync_layouts(node)
-        for obj, want in ((request_tx, lay.request), (confirm_tx, lay.confirm), (response_rx, lay.response)):
-            if obj.layout != want:
-                raise ValueError(f"node {node}: {obj.layout.name} given where {want.name} belongs")
+        lay = _checked_layouts(node, request_tx, confirm_tx, response_rx)
         self.node = node
         self.request_tx = request_tx
         self.confirm_tx = confirm_tx
@@ -336,10 +343,7 @@ class SyncResponder:
         if not 0.0 <= min_interval_s < confirm_timeout_s < float("inf"):
             raise ValueError(f"sync min_interval_s = {min_interval_s!r}, confirm_timeout_s = "
                              f"{confirm_timeout_s!r}: need 0 <= min_interval_s < confirm_timeout_s < inf [s]")
-        lay = sync_layouts(node)
-        for obj, want in ((request_rx, lay.request), (confirm_rx, lay.confirm), (response_tx, lay.response)):
-            if obj.layout != want:
-                raise ValueError(f"node {node}: {obj.layout.name} given where {want.name} belongs")
+        lay = _checked_layouts(node, request_rx, confirm_rx, response_tx)
         self.node = node
         self.request_rx = request_rx
         self.confirm_rx = confirm_rx
