@@ -531,6 +531,122 @@ class _Interrupted(Exception):
         self.signum = signum
 
 
+class _Console:
+    """The guest's console as it comes: the command's output relayed to ``out`` once the start mark is seen, the
+    boot time, the exit mark, an error mark's reason, and the boot's own lines kept in ``res.console``."""
+
+    def __init__(self, res: GuestResult, out: Callable[[bytes], None], log: Callable[[str], None], verbose: bool,
+                 t0: float) -> None:
+        self.res = res
+        self.out = out
+        self.log = log
+        self.verbose = verbose
+        self.t0 = t0
+        self.buf = b""
+        self.started = False
+        self.exit_mark: int | None = None
+
+    def feed(self, chunk: bytes) -> None:
+        """Relay whole lines (and, once the command runs, partial ones too: progress bars)."""
+        self.buf += chunk
+        while True:
+            nl = self.buf.find(b"\n")
+            if nl < 0:
+                if self.started and self.buf and not self.buf.startswith(b"@@"[: len(self.buf)]):
+                    self.out(self.buf)
+                    self.buf = b""
+                return
+            line, self.buf = self.buf[: nl + 1], self.buf[nl + 1:]
+            self._line(line)
+
+    def _line(self, line: bytes) -> None:
+        res = self.res
+        text = line.decode("utf-8", "replace").rstrip("\r\n")
+        # (a mark may follow terminal resets from the firmware, or output without a final newline)
+        i_exit = line.find(EXIT_MARK.encode())
+        if not self.started and START_MARK in text:
+            self.started = True
+            res.boot_s = time.monotonic() - self.t0
+            self.log(f"guest: booted in {res.boot_s:.1f} s; running the command")
+        elif i_exit >= 0:
+            if self.started and i_exit > 0:
+                self.out(line[:i_exit])
+            m = re.match(rb"(-?\d+)", line[i_exit + len(EXIT_MARK):])
+            if m:
+                self.exit_mark = int(m.group(1))
+            self.started = False
+        elif not self.started and ERROR_MARK in text:
+            res.why = "the guest failed before the command ran: " + text.split(ERROR_MARK, 1)[1].rstrip("@")
+        elif self.started:
+            self.out(line)
+        else:
+            res.console.append(text)
+            if self.verbose:
+                self.log(f"guest console: {text}")
+
+
+def _limit_reached(proc: subprocess.Popen[bytes], res: GuestResult, t0: float, timeout_s: float,
+                   idle_timeout_s: float | None, last_output: float) -> float | None:
+    """Kill the guest and say why when a limit is reached (None then); else the seconds left of the whole run's."""
+    now = time.monotonic()
+    factor = res.load_factor
+    limit_s = timeout_s * factor
+    remaining = t0 + limit_s - now
+    if remaining <= 0:
+        kill_group(proc)
+        res.status = EXIT_TIMEOUT
+        scaled = f" (--timeout {timeout_s:g} s x load factor {factor:.2f})" if factor > 1.0 else " (--timeout)"
+        res.why = f"timed out after {limit_s:g} s{scaled}; the guest was killed"
+        return None
+    if idle_timeout_s is not None and now - last_output > idle_timeout_s:
+        kill_group(proc)
+        res.status = EXIT_TIMEOUT
+        res.why = (f"no console output for {idle_timeout_s:g} s (--idle-timeout), "
+                   f"{now - t0:.0f} s into the run; the guest was killed")
+        return None
+    return remaining
+
+
+def _relay(proc: subprocess.Popen[bytes], console: _Console, timeout_s: float, idle_timeout_s: float | None,
+           factor_of: Callable[[], float] | None) -> None:
+    """Read QEMU's console until it ends or a limit is reached; ``factor_of``: the load factor (None: not
+    load-scaled), its largest value kept in ``res.load_factor``."""
+    res = console.res
+    assert proc.stdout is not None
+    fd = proc.stdout.fileno()
+    last_output = console.t0
+    while True:
+        if factor_of is not None:
+            res.load_factor = max(res.load_factor, factor_of())
+        remaining = _limit_reached(proc, res, console.t0, timeout_s, idle_timeout_s, last_output)
+        if remaining is None:
+            return
+        ready, _, _ = select.select([fd], [], [], min(remaining, 1.0))
+        if not ready:
+            continue
+        chunk = os.read(fd, 65536)
+        if not chunk:
+            proc.wait()
+            return
+        last_output = time.monotonic()
+        console.feed(chunk)
+
+
+def _exit_status(res: GuestResult, run_dir: Path, exit_mark: int | None, returncode: int | None) -> None:
+    """The command's status: ``run_dir/status`` (written by the guest over 9p), else the console's exit mark."""
+    status_file = run_dir / "status"
+    if status_file.is_file() and status_file.read_text().strip().lstrip("-").isdigit():
+        res.status = int(status_file.read_text().strip())
+    elif exit_mark is not None:
+        res.status = exit_mark
+    else:
+        res.status = EXIT_UNAVAILABLE
+        if not res.why:
+            tail = " | ".join(res.console[-5:])
+            res.why = (f"the guest stopped without an exit status (QEMU exit {returncode}); "
+                       f"console: {tail or '(nothing)'}")
+
+
 def run_guest(
     argv_qemu: Sequence[str],
     run_dir: Path,
@@ -555,9 +671,6 @@ def run_guest(
       is caught this way long before the whole-run limit, however loaded the host.
     """
     t0 = time.monotonic()
-    factor_of = load_factor or host_load_factor
-    factor = 1.0
-    last_output = t0
     res = GuestResult(status=EXIT_UNAVAILABLE)
     caught: list[int] = []
 
@@ -579,83 +692,10 @@ def run_guest(
         if caught:
             raise _Interrupted(caught[0])
         (run_dir / "qemu.pid").write_text(f"{proc.pid}\n")
-        assert proc.stdout is not None
-        fd = proc.stdout.fileno()
-        buf = b""
-        started = False
-        exit_mark: int | None = None
-        while True:
-            now = time.monotonic()
-            if load_scaled:
-                factor = max(factor, factor_of())
-            limit_s = timeout_s * factor
-            remaining = t0 + limit_s - now
-            if remaining <= 0:
-                kill_group(proc)
-                res.status = EXIT_TIMEOUT
-                scaled = f" (--timeout {timeout_s:g} s x load factor {factor:.2f})" if factor > 1.0 else \
-                    " (--timeout)"
-                res.why = f"timed out after {limit_s:g} s{scaled}; the guest was killed"
-                break
-            if idle_timeout_s is not None and now - last_output > idle_timeout_s:
-                kill_group(proc)
-                res.status = EXIT_TIMEOUT
-                res.why = (f"no console output for {idle_timeout_s:g} s (--idle-timeout), "
-                           f"{now - t0:.0f} s into the run; the guest was killed")
-                break
-            ready, _, _ = select.select([fd], [], [], min(remaining, 1.0))
-            if not ready:
-                continue
-            chunk = os.read(fd, 65536)
-            if not chunk:
-                proc.wait()
-                break
-            last_output = time.monotonic()
-            buf += chunk
-            # Relay whole lines (and, once the command runs, partial ones too: progress bars).
-            while True:
-                nl = buf.find(b"\n")
-                if nl < 0:
-                    if started and buf and not buf.startswith(b"@@"[: len(buf)]):
-                        out(buf)
-                        buf = b""
-                    break
-                line, buf = buf[: nl + 1], buf[nl + 1:]
-                text = line.decode("utf-8", "replace").rstrip("\r\n")
-                # (a mark may follow terminal resets from the firmware, or output without a final newline)
-                i_exit = line.find(EXIT_MARK.encode())
-                if not started and START_MARK in text:
-                    started = True
-                    res.boot_s = time.monotonic() - t0
-                    log(f"guest: booted in {res.boot_s:.1f} s; running the command")
-                elif i_exit >= 0:
-                    if started and i_exit > 0:
-                        out(line[:i_exit])
-                    m = re.match(rb"(-?\d+)", line[i_exit + len(EXIT_MARK):])
-                    if m:
-                        exit_mark = int(m.group(1))
-                    started = False
-                elif not started and ERROR_MARK in text:
-                    res.why = ("the guest failed before the command ran: "
-                               + text.split(ERROR_MARK, 1)[1].rstrip("@"))
-                elif started:
-                    out(line)
-                else:
-                    res.console.append(text)
-                    if verbose:
-                        log(f"guest console: {text}")
+        console = _Console(res, out, log, verbose, t0)
+        _relay(proc, console, timeout_s, idle_timeout_s, (load_factor or host_load_factor) if load_scaled else None)
         if res.status != EXIT_TIMEOUT:
-            status_file = run_dir / "status"
-            if status_file.is_file() and status_file.read_text().strip().lstrip("-").isdigit():
-                res.status = int(status_file.read_text().strip())
-            elif exit_mark is not None:
-                res.status = exit_mark
-            else:
-                res.status = EXIT_UNAVAILABLE
-                if not res.why:
-                    tail = " | ".join(res.console[-5:])
-                    res.why = (f"the guest stopped without an exit status (QEMU exit {proc.returncode}); "
-                               f"console: {tail or '(nothing)'}")
+            _exit_status(res, run_dir, console.exit_mark, proc.returncode)
     except _Interrupted as exc:
         if proc is not None:
             kill_group(proc)
@@ -667,7 +707,6 @@ def run_guest(
         for s, h in old.items():
             signal.signal(s, h)
     res.total_s = time.monotonic() - t0
-    res.load_factor = factor
     return res
 
 
