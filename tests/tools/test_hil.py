@@ -400,3 +400,26 @@ def test_a_node_that_never_gets_ready_is_told_apart_from_one_that_died(tmp_path,
         node.wait_ready(timeout_s=0.5)
     assert said in str(exc.value)
     assert not node.alive()
+
+
+@pytest.mark.parametrize("value, said", [("0.5", "was not ready within 0.5 s (stopped)"),
+                                         ("soon", "MWOMR_NODE_READY_TIMEOUT_S='soon': must be a number of seconds > 0"),
+                                         ("-3", "must be a number of seconds > 0")])
+def test_the_node_ready_limit_comes_from_the_environment(tmp_path, monkeypatch, value, said):
+    """tools/guest/hil_check.py widens the 120 s for emulated runs through MWOMR_NODE_READY_TIMEOUT_S; a bad
+    value is one line."""
+    from mwomr.hal.can.bus import BusSpec
+    from mwomr.tools.runs.hil import HilError, NodeProcess
+
+    monkeypatch.setenv("MWOMR_NODE_READY_TIMEOUT_S", value)
+    log_path = tmp_path / "node.log"
+    log_file = open(log_path, "w")
+    proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"], stdout=log_file,
+                            stderr=subprocess.STDOUT)
+    node = NodeProcess(proc, log_path, BusSpec.from_config(CFG, interface="udp_multicast"), log_file)
+    try:
+        with pytest.raises(HilError) as exc:
+            node.wait_ready()
+        assert said in str(exc.value)
+    finally:
+        node.stop()

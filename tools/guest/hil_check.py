@@ -118,8 +118,11 @@ def _wait_for_probe(path: Path, data: bytes, timeout_s: float) -> bool:
 def _cli(args: list[str], timeout_s: float) -> dict[str, Any]:
     """Run ``mwomr ARGS --json`` with this Python; its metrics, or SystemExit with its stderr."""
     t0 = time.monotonic()
+    # The node process's start is bounded by the run's own limit, not by mwomr hil's 120 s: under TCG at a host
+    # load factor of 10 a secured node took longer than that to start (2026-12-22).
+    env = {**os.environ, "MWOMR_NODE_READY_TIMEOUT_S": os.environ.get("MWOMR_NODE_READY_TIMEOUT_S", f"{timeout_s:g}")}
     proc = subprocess.run([sys.executable, "-m", "mwomr.tools.cli", *args, "--json"], capture_output=True,
-                          text=True, timeout=timeout_s)
+                          text=True, timeout=timeout_s, env=env)
     if proc.returncode != 0:
         print(proc.stderr, file=sys.stderr)
         raise SystemExit(f"hil_check: mwomr {' '.join(args)} failed with status {proc.returncode}")

@@ -39,11 +39,26 @@ from .sim_node import read_events
 
 MODES = ("lockstep", "realtime")
 NODE_READY_TIMEOUT_S = 120.0  # [s] generous: under emulation (the QEMU guest, TCG) a node takes 15-30 s to start
+#: overrides NODE_READY_TIMEOUT_S [s]: tools/guest/hil_check.py sets it, since TCG at a host load factor of 10 made
+#: a secured node's start exceed 120 s (2026-12-22)
+NODE_READY_ENV = "MWOMR_NODE_READY_TIMEOUT_S"
 NODE_STOP_GRACE_S = 3.0
 
 
 class HilError(CliError):
     """A host-in-the-loop run that cannot go on (a node process that did not start, say)."""
+
+
+def _env_seconds(name: str, default_s: float) -> float:
+    """A positive number of seconds from the environment variable ``name``, or ``default_s`` when it is unset."""
+    text = os.environ.get(name, "")
+    try:
+        value = float(text) if text else default_s
+    except ValueError:
+        value = -1.0
+    if not 0.0 < value < float("inf"):
+        raise HilError(f"{name}={text!r}: must be a number of seconds > 0")
+    return value
 
 
 class NodeProcess:
@@ -70,6 +85,7 @@ class NodeProcess:
         parent_pid: int | None = None,
         rt_priority: int = 0,
     ) -> "NodeProcess":
+        _env_seconds(NODE_READY_ENV, NODE_READY_TIMEOUT_S)  # a bad value is refused before the node starts
         argv = [sys.executable, "-m", "mwomr.tools.cli", "sim-node", *spec.cli_args(), "--mode", mode,
                 "--seed", str(seed), "--scenario", scenario,
                 "--parent-pid", str(os.getpid() if parent_pid is None else parent_pid)]
@@ -103,8 +119,11 @@ class NodeProcess:
     def events(self) -> list[dict[str, Any]]:
         return read_events(self.log_path)
 
-    def wait_ready(self, timeout_s: float = NODE_READY_TIMEOUT_S) -> dict[str, Any]:
-        """Block until the node has opened the bus (its ``ready`` event); raise HilError if it died or hung."""
+    def wait_ready(self, timeout_s: float | None = None) -> dict[str, Any]:
+        """Block until the node has opened the bus (its ``ready`` event); raise HilError if it died or hung.
+        ``timeout_s`` None: ``$MWOMR_NODE_READY_TIMEOUT_S``, else :data:`NODE_READY_TIMEOUT_S`."""
+        if timeout_s is None:
+            timeout_s = _env_seconds(NODE_READY_ENV, NODE_READY_TIMEOUT_S)
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             for ev in self.events():
