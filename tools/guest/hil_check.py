@@ -30,7 +30,7 @@ captured frame and every frame of the firmware's ``frames.log`` has its MAC veri
 (:func:`mwomr.hal.can.secoc.logcheck.verify_frames`): every check must say OK. The loopback run is the same one
 (the secured protocol carries the same quantised duties and counts, so the vcan0 run must still equal it).
 
-The lockstep wall-clock bounds (``can.lockstep_timeout_ms``, ``can.lockstep_watchdog_ms``) are widened to 5 s
+The lockstep wall-clock bounds (``can.lockstep_timeout_ms``, ``can.lockstep_watchdog_ms``) are widened to 30 s
 in the run's configuration (``tools/guest/tcg-bounds.toml``, for both runs): under QEMU's TCG a cycle takes 20 to
 40 ms and the default 250 ms node watchdog
 tripped on a stall (at period 709 of a 3 s run). They bound waits on the wall clock only; the simulated time,
@@ -60,7 +60,7 @@ REL_TOL = 0.05
 TS_TOL_S = 2e-6
 
 PROJECT_DIR = Path(__file__).resolve().parents[2]
-#: The lockstep wall-clock bounds widened for TCG (5 s each); see the module docstring.
+#: The lockstep wall-clock bounds widened for TCG (30 s each); see the module docstring.
 TCG_BOUNDS = Path(__file__).resolve().parent / "tcg-bounds.toml"
 
 
