@@ -115,15 +115,16 @@ def _wait_for_probe(path: Path, data: bytes, timeout_s: float) -> bool:
     return False
 
 
-def _cli(args: list[str], timeout_s: float) -> dict[str, Any]:
-    """Run ``mwomr ARGS --json`` with this Python; its metrics, or SystemExit with its stderr."""
+def _cli(args: list[str], timeout_s: float, ok: tuple[int, ...] = (0,)) -> dict[str, Any]:
+    """Run ``mwomr ARGS --json`` with this Python; its metrics when its status is in ``ok``, or SystemExit with its
+    stderr."""
     t0 = time.monotonic()
     # The node process's start is bounded by the run's own limit, not by mwomr hil's 120 s: under TCG at a host
     # load factor of 10 a secured node took longer than that to start (2026-12-22).
     env = {**os.environ, "MWOMR_NODE_READY_TIMEOUT_S": os.environ.get("MWOMR_NODE_READY_TIMEOUT_S", f"{timeout_s:g}")}
     proc = subprocess.run([sys.executable, "-m", "mwomr.tools.cli", *args, "--json"], capture_output=True,
                           text=True, timeout=timeout_s, env=env)
-    if proc.returncode != 0:
+    if proc.returncode not in ok:
         print(proc.stderr, file=sys.stderr)
         raise SystemExit(f"hil_check: mwomr {' '.join(args)} failed with status {proc.returncode}")
     print(f"      mwomr {args[0]}: {time.monotonic() - t0:.1f} s wall", flush=True)
@@ -195,8 +196,10 @@ def _capture_hil(args: argparse.Namespace, out: Path, common: list[str], hil_cfg
         if not ready:
             raise SystemExit("hil_check: candump captured no probe frame within 50 s")
         print(f"      candump -L {args.channel}: capturing after {time.monotonic() - t0:.1f} s", flush=True)
+        # Status 3 (the run ended in FAULT) still gives its metrics: the checks then say what else held (the first
+        # check fails on the end state).
         hil = _cli(["hil", "--interface", "socketcan", "--channel", args.channel, "--out", str(out / "hil"),
-                    *common, "--config", str(hil_cfg)], args.timeout)
+                    *common, "--config", str(hil_cfg)], args.timeout, ok=(0, 3))
         probe_bus.send(can.Message(arbitration_id=PROBE_ID, is_extended_id=False, data=end))
         if not _wait_for_probe(capture, end, 30.0):
             raise SystemExit("hil_check: candump did not capture the closing probe frame")
