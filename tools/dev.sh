@@ -3,8 +3,9 @@
 #   bash tools/dev.sh reproduce   # the paper's two cases on the ideal plant and in the faithful world (MuJoCo), report in out/report
 #   bash tools/dev.sh test        # the test suite (--refresh-slow: remeasure the quick subset's slow list)
 # and the gate .ci/run adds to them:
-#   bash tools/dev.sh lint        # ruff on the whole tree, mypy (settings: pyproject.toml) on firmware/ and hal/
-#   bash tools/dev.sh lint host_sim tools   # mypy on other folders of the package instead (not a gate)
+#   bash tools/dev.sh lint        # ruff on the whole tree, mypy --strict (settings: pyproject.toml) on firmware/,
+#                                 # hal/, host_sim/ and tools/
+#   bash tools/dev.sh lint host_sim       # mypy on the folders named instead
 #   bash tools/dev.sh docs        # the docs site (MkDocs) into build/site, --strict: a broken link fails
 # and what real-time HIL runs use beside them, where the machine allows (docs/reliability.md):
 #   bash tools/dev.sh rt-tests    # cyclictest (Debian's rt-tests), through apt-get as root; says why not otherwise
@@ -58,7 +59,7 @@ case "$job" in
         trap 'rm -rf "$root"' EXIT
         ln -s "$PWD" "$root/mwomr"
         pkgs=()
-        for d in "${@:-firmware hal}"; do
+        for d in "${@:-firmware hal host_sim tools}"; do
             for p in $d; do pkgs+=(-p "mwomr.${p%/}"); done
         done
         echo "== mypy ${pkgs[*]}"
