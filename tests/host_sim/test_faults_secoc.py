@@ -188,7 +188,9 @@ def test_secured_integrity_faults_over_udp_are_never_accepted(kind, tmp_path):
     row = row_of(entry, "ntsm", res, inj, {}, "secoc")
     assert row["responses"]["exceptions"] == 0
     by_dir = inj["injected_by_direction"]
-    assert by_dir["rx"] > 0 and by_dir["tx"] > 0, by_dir
+    # The bad-MAC run ends in the invalid-MAC budget's safe stop after a few injected frames the firmware received,
+    # so at 0.1 % the nodes' side may not have drawn one yet (rx 4, tx 0 once at a load of 8, 2026-12-22).
+    assert by_dir["rx"] > 0 and (by_dir["tx"] > 0 or kind == "bad_mac"), by_dir
     want = INTEGRITY_RESULT_SECOC[kind]
     if want == "BAD_FRESHNESS":
         # A genuine frame that arrives late on a loaded machine is refused under this same result, so the count is

@@ -63,7 +63,7 @@ def test_cyclictest_runs_beside_and_stops_with_its_histogram(tmp_path):
     if sp.cyclictest_path() is None:
         pytest.skip("cyclictest (Debian's rt-tests) is not installed here: bash tools/dev.sh rt-tests")
     probe = sp.StallProbe.start(tmp_path, 0, spike_us=1000)  # priority 0: no SCHED_FIFO needed for this check
-    time.sleep(0.5)
+    time.sleep(2.0)  # at priority 0 on a loaded machine 0.5 s once gave cyclictest no sample (load 8, 2026-12-22)
     r = probe.stop()
     assert r["available"], r
     assert r["samples"] > 100 and r["max_us"] is not None and r["max_us"] >= r["min_us"]
