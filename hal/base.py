@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import abc
 import enum
-from typing import MutableSequence, Optional, Sequence
+from typing import Any, MutableSequence, Optional, Sequence
 
 from ..firmware.beacon_serial import SerialBeaconReceiver
 from ..firmware.config import Config
@@ -190,6 +190,18 @@ class Hal(abc.ABC):
     def read_truth(self, out: MutableSequence[float]) -> bool:
         """Where available, the plant's true [x, y, psi, w1..w4]; False where the backend cannot see it."""
         return False
+
+    # -- declared optional capabilities (for tools): the defaults here mean "not available" --------------------
+    def describe_wheel(self, i: int) -> Optional[str]:
+        """The device channels of wheel ``i`` (for the preflight check's table), or None where the backend cannot
+        name them (the default). ``nifpga`` names its FPGA channels."""
+        return None
+
+    def stats(self) -> Optional[dict[str, Any]]:
+        """The backend's own figures (plain Python types), for ``metrics.json`` (``hal_stats``), or None where it
+        has none (the default): ``can`` (frames, rejects, round trips, beacon frames), ``nifpga`` (tick source,
+        hot path, IRQ counts)."""
+        return None
 
     def read_position_fix(self) -> Optional[PositionFix]:
         """The oldest absolute position fix that has arrived and not been read yet, or None. Allocation-free.

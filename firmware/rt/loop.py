@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import enum
 import math
-from typing import Callable, MutableSequence, Optional, Protocol, Sequence, Union
+from typing import Any, Callable, MutableSequence, Optional, Protocol, Sequence, Union
 
 from ..config import Config, ConfigError
 from ..dead_reckoning import dead_reckon_step
@@ -101,6 +101,10 @@ class HalLike(Protocol):
     position_fixes: bool
 
     def read_position_fix(self) -> Optional[PositionFix]: ...
+
+    #: The declared optional capability: the backend's own figures for ``metrics.json`` (``hal_stats``), or None
+    #: where it has none (``mwomr.hal.base.Hal.stats``). The loop never calls it; the tools that run it do.
+    def stats(self) -> Optional[dict[str, Any]]: ...
 
 
 class RealtimeLike(Protocol):

@@ -239,7 +239,7 @@ def identify(
         hal.activate()
         if not hal.read(counts):
             raise IdentifyAborted("no encoder feedback after activation: see the HAL's error")
-        if bool(getattr(hal, "has_truth", False)) and hal.read_truth(truth):
+        if hal.has_truth and hal.read_truth(truth):
             rec.true_start = (truth[0], truth[1])
             rec.true_travel = 0.0
         rec.still = _wait_still(hal, counts, STILL_TIMEOUT_S, drive.T)

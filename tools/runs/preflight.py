@@ -178,10 +178,7 @@ def run_check(
     describe : callable, optional
         ``describe(i)`` -> the channels of wheel i, for the table; default the HAL's ``describe_wheel``.
     """
-    if describe is None:
-        describe = getattr(hal, "describe_wheel", None)
-    if describe is None and hal.name == "loopback":
-        describe = _loopback_channels
+    describe_of: Callable[[int], str | None] = describe if describe is not None else hal.describe_wheel
     report = CheckReport(hal.name, pulse_duty, pulse_ms, min_counts, False, [0, 0, 0, 0])
     s = _Session(hal)
     pulse = _ticks(pulse_ms, s.period_s)
@@ -193,7 +190,9 @@ def run_check(
             return report
         for i in Wheel:
             n = i.value + 1
-            channels = describe(i.value) if describe is not None else None
+            channels = describe_of(i.value)
+            if channels is None and describe is None and hal.name == "loopback":
+                channels = _loopback_channels(i.value)  # the loopback HAL names none (Hal.describe_wheel): its wiring's
             still, _ = s.wait_still(settle_s)
             before = s.snapshot()
             if not still or before is None:

@@ -146,7 +146,7 @@ def run_case(
     With ``out_dir`` it writes the telemetry there as the run goes (``telemetry.csv``, or the ``telemetry.*``
     format and budget) and ``metrics.json`` at the end. ``hal_kwargs`` go to the backend's constructor (for
     ``hal="can"``: the bus, the frame-log writer; the plant's seed and start pose are then the driver-node
-    process's). A backend with a ``stats()`` method has its figures in ``metrics["hal_stats"]``.
+    process's). A backend whose ``stats()`` gives figures has them in ``metrics["hal_stats"]``.
     ``hal_factory(cfg, clock, **kwargs)`` builds the backend instead of the registry (a fault-injecting loopback);
     ``hal`` still names it. ``stop_on_fault`` ends the run at the first FAULT (its cycle is the last row).
     ``start_pose`` [x m, y m, psi rad] replaces the scenario's start, for the robot and for the firmware's dead
@@ -193,7 +193,7 @@ def run_case(
             if out_dir is not None:  # the row reproduces from its folder: `mwomr run --config config.toml ...`
                 write_run_config(cfg, out_dir, scenario, controller if isinstance(controller, str) else
                                  controller.name, seed, duration, hal)
-            store = telemetry_sink(cfg, store_dir, rt is not None, bool(getattr(backend, "has_truth", False)))
+            store = telemetry_sink(cfg, store_dir, rt is not None, bool(backend.has_truth))
     except BaseException as exc:
         close_hal(backend)
         if isinstance(exc, Interrupted):
@@ -321,9 +321,9 @@ def _run_and_record(cfg: Config, scenario: str, app: Any, sink: _Collector, stor
     }
     if store is None:  # everything is in memory: the rows are the ring's
         meta["telemetry_rows"], meta["telemetry_dropped"] = loop.ring.rows_written, loop.ring.rows_dropped
-    stats = getattr(backend, "stats", None)
-    if callable(stats):
-        meta["hal_stats"] = stats()
+    hal_stats = backend.stats()  # None: a backend without figures of its own (Hal.stats)
+    if hal_stats is not None:
+        meta["hal_stats"] = hal_stats
     results = meta.get("hal_stats", {}).get("results") if isinstance(meta.get("hal_stats"), dict) else None
     meta["rejected_by_reason"] = {k: v for k, v in (results or {}).items() if k != "OK"}
     meta["frames_accepted"] = int((results or {}).get("OK", 0))

@@ -235,10 +235,11 @@ def run_pair(cfg: Config, case: str, law: str, seed: int, duration_s: float, set
                 "slow_share": float(np.mean((lf & LOC_SLOW) > 0)),
                 "ref_lag_final_s": float(loop.ref_lag_s),
             })
-            rx = getattr(loop.hal, "beacon_serial", None)
+            rx = loop.hal.beacon_serial  # every HAL's (Hal.beacon_serial): None without localization.serial_device
             if rx is not None:  # the serial transport: what the parser counted
                 out["serial_parser"] = dict(rx.parser.stats)
-            bus = getattr(loop.hal, "bus_fixes", None)
+            # Only the CAN HAL has a beacon frame queue, and _hal_factory builds it for the can transport alone.
+            bus = loop.hal.bus_fixes if transport == "can" else None
             if bus is not None:  # the can transport: the beacon frames the CAN HAL checked and queued
                 out["can_fixes"] = bus.stats()
             if str(cfg.beacons.fault) != "none":

@@ -199,15 +199,14 @@ def measure(cfg: Config, cycles: int, hal_factory: Optional[Callable[[Config, An
             loop.finish()
             loop.ring.drain(sink)
     finally:
-        stats_of = getattr(hal, "stats", None)  # not every HAL has stats (HalLike does not require it)
-        stats: dict[str, Any] = stats_of() if callable(stats_of) else {}
+        stats: dict[str, Any] = hal.stats() or {}  # None: a HAL without figures of its own (Hal.stats)
         close_hal(hal)
     ts = sorted(x / 1000.0 for x in busy[:n])
     period_us = float(c.loop.period_s) * 1e6
     p99 = percentile(ts, 99.0)
     cs = sorted(x / 1000.0 for x in cpu[:n])
     return BudgetResult(
-        hal=str(getattr(hal, "name", "?")), hot_path=stats.get("hot_path"), localization=str(c.localization.mode),
+        hal=str(hal.name), hot_path=stats.get("hot_path"), localization=str(c.localization.mode),
         cycles=n, period_us=period_us, p50_us=percentile(ts, 50.0), p99_us=p99, max_us=ts[-1],
         cpu_p50_us=percentile(cs, 50.0), cpu_p99_us=percentile(cs, 99.0),
         limit_us=BUDGET_SHARE * period_us, fits=p99 <= BUDGET_SHARE * period_us, fitting_rate_hz=fitting_rate(p99),

@@ -134,8 +134,7 @@ def run(config: str, cycles: int, lib_path: str | None, tmp: str) -> dict[str, A
                 loop.ring.drain(sink)
             hal.wait_tick()
         final = loop.safety.state.name
-        stats_of = getattr(hal, "stats", None)  # not every HAL has stats (HalLike does not require it)
-        stats: dict[str, Any] = stats_of() if callable(stats_of) else {}
+        stats: dict[str, Any] = hal.stats() or {}  # None: a HAL without figures of its own (Hal.stats)
         loop.finish()
         loop.ring.drain(sink)
     finally:
@@ -143,7 +142,7 @@ def run(config: str, cycles: int, lib_path: str | None, tmp: str) -> dict[str, A
         if not isinstance(sink, _NullBlocks):
             sink.store.close()  # the spool's conversion to CSV is after the run, not part of a cycle
     return {"config": config, "cycles": cycles, "drain_every": drain_every, "final_state": final,
-            "hal": str(getattr(hal, "name", hal_name)), "hot_path": stats.get("hot_path"), "localization": mode,
+            "hal": str(hal.name), "hot_path": stats.get("hot_path"), "localization": mode,
             "telemetry_to_disk": to_disk,
             "python": platform.python_version(), "machine": platform.machine()}
 
