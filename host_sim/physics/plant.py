@@ -120,11 +120,21 @@ class MujocoPlant:
         drive: DriveParams | None = None,
         settle_s: float = 0.2,
     ) -> None:
-        self._mj = mujoco = load_mujoco()
+        self._mj = load_mujoco()
         check_plant_params(cfg)
         self.cfg = cfg
         self.seed = seed
         self.period_s = float(cfg.loop.period_s)
+        self._build_model(cfg, seed, lifted, drive)
+        self._index_model()
+        self._allocate_buffers()
+        self._draw_disturbance(cfg, seed)
+        self._start(start_pose, settle_s)
+
+    # -- set-up ------------------------------------------------------------------------------------------
+    def _build_model(self, cfg: Any, seed: int, lifted: bool | None, drive: DriveParams | None) -> None:
+        """Draw the seed's robot, build its MJCF and MuJoCo model, and check the timestep against the period."""
+        mujoco = self._mj
         dp = drive if drive is not None else DriveParams.from_config(cfg)
         # plant.drive_gain_scale: the bridges' true supply over the configured one (1 by default: exact).
         self.dp = dp = dp.replace(supply_V=dp.supply_V * float(cfg.plant.drive_gain_scale))
@@ -134,7 +144,7 @@ class MujocoPlant:
         self.xml = xml
         self.layout = layout
         self.model = m = mujoco.MjModel.from_xml_string(xml)
-        self.data = d = mujoco.MjData(m)
+        self.data = mujoco.MjData(m)
         h = float(m.opt.timestep)
         n = int(round(self.period_s / h))
         if n < 1 or abs(n * h - self.period_s) > 1e-9 * self.period_s:
@@ -144,6 +154,10 @@ class MujocoPlant:
         self.h = h
         self.r = float(cfg.robot.r_m)
         self.on_ground = layout.free
+
+    def _index_model(self) -> None:
+        """The joints' and the chassis' addresses in the model, and the wheels' geometry."""
+        mujoco, m, layout = self._mj, self.model, self.layout
 
         def jid(name: str) -> int:
             return int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name))
@@ -157,16 +171,21 @@ class MujocoPlant:
         self._hand = layout.roller_hand
         self.counts_per_rad = self.dp.counts_per_wheel_rev / TAU
 
+    def _allocate_buffers(self) -> None:
+        """The hot path's views of MuJoCo's arrays, the drive train and its per-wheel sums (allocated once)."""
+        d = self.data
         # MuJoCo's array properties build a new numpy view at every access: the hot path keeps one of each.
         self._qpos, self._qvel, self._qfrc = d.qpos, d.qvel, d.qfrc_applied
         self._xfrc_chassis = d.xfrc_applied[self._chassis]  # the chassis' row [F_x, F_y, F_z, M_x, M_y, M_z]
-        self.drivetrain = DriveTrain(drives, 4)
+        self.drivetrain = DriveTrain(self.drives, 4)
         self._tq = [0.0] * 4
         self._w_drive = [0.0] * 4
         self._tq_sum = [0.0] * 4
         self._i_sum = [0.0] * 4
         self._v_sum = [0.0] * 4
 
+    def _draw_disturbance(self, cfg: Any, seed: int) -> None:
+        """The chassis disturbance's bounds, phases and noise filter (``random.Random(seed)``), and the delay line."""
         pl, ph = cfg.plant, cfg.physics
         self.rng = rng = random.Random(seed)
         on = self.on_ground
@@ -182,7 +201,7 @@ class MujocoPlant:
         self.disturbance = [0.0, 0.0, 0.0]  # [F_x N, F_y N, M_z N*m] in the world frame, last period
         self._disturbed = self.f_bound_N > 0.0 or self.m_bound_Nm > 0.0
         #: What this seed drew (JSON-ready): the robot, and the chassis disturbance's bounds and phases.
-        self.drawn: dict[str, Any] = {**robot.as_dict(), "disturbance_force_N": self.f_bound_N,
+        self.drawn: dict[str, Any] = {**self.robot.as_dict(), "disturbance_force_N": self.f_bound_N,
                                       "disturbance_torque_Nm": self.m_bound_Nm,
                                       "disturbance_phase_rad": list(self._d_phase)}
         self.delay = int(pl.actuation_delay_cycles)
@@ -191,6 +210,9 @@ class MujocoPlant:
         self._ring_i = 0
         self._applied = [0.0] * 4
 
+    def _start(self, start_pose: Sequence[float], settle_s: float) -> None:
+        """Zero the outputs, place the robot, let it settle, and zero the clock's and the encoders' origins."""
+        mujoco, m, d, h = self._mj, self.model, self.data, self.h
         self.t = 0.0
         self.pose = [float(start_pose[0]), float(start_pose[1]), float(start_pose[2])]
         self.omega = [0.0] * 4  # true wheel speeds [rad/s]
@@ -215,7 +237,6 @@ class MujocoPlant:
         self._yaw_prev = self._wrapped_yaw()
         self._update_outputs()
 
-    # -- set-up ------------------------------------------------------------------------------------------
     def _place(self, pose: Sequence[float], keep_height: bool = False) -> None:
         """Put the chassis at (x, y, psi), keeping its height (and tilt) when asked."""
         m, d = self.model, self.data

@@ -695,6 +695,29 @@ def calibrate_odometry(
     OdometryAborted
         A safe limit was crossed.
     """
+    _check_arguments(method, max_travel_m, duty, dwell_s, reps, patterns)
+    if plant is not None:
+        cfg = cfg.replace({"plant": {"model": plant}})
+    make = hal_factory or (lambda c, s, b: _make_hal(hal, c, s, b))
+    plan = _Plan(cfg, make, seed, max_travel_m, duty, dwell_s, reps, patterns, progress,
+                 LEG_FRACTION * max_travel_m)
+    if method == "beacons":
+        refs = _drive_beacons(plan)
+    elif isinstance(measured, Mapping):
+        refs = _recorded_drives(measured)
+    else:
+        refs = _drive_hand_patterns(plan, measured)
+    fit = fit_scales(refs.runs)
+    truth_fit = _truth_fit(refs.runs) if method == "beacons" else None
+    overrides = _overrides(fit)
+    evidence = _evidence(plan, method, "custom" if hal_factory is not None else hal, refs, fit, truth_fit)
+    summary = _summary(method, max_travel_m, refs, fit, truth_fit)
+    return overrides, evidence, summary
+
+
+def _check_arguments(method: str, max_travel_m: float, duty: float, dwell_s: float, reps: int,
+                     patterns: Sequence[str]) -> None:
+    """Refuse bad arguments before the robot moves."""
     if method not in ("beacons", "hand"):
         raise ValueError(f"method {method!r}: must be 'beacons' or 'hand'")
     if not (math.isfinite(max_travel_m) and MIN_MAX_TRAVEL_M <= max_travel_m <= MAX_MAX_TRAVEL_M):
@@ -708,52 +731,90 @@ def calibrate_odometry(
     for p in patterns:
         if p not in HAND_PATTERNS:
             raise ValueError(f"pattern {p!r}: known patterns {', '.join(HAND_PATTERNS)}")
-    if plant is not None:
-        cfg = cfg.replace({"plant": {"model": plant}})
-    make = hal_factory or (lambda c, s, b: _make_hal(hal, c, s, b))
-    length = LEG_FRACTION * max_travel_m
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """What ``calibrate_odometry``'s steps share: the configuration, how to make a HAL, and the drive's envelope."""
+
+    cfg: Config
+    make: Callable[[Config, int, bool], Hal]
+    seed: int
+    max_travel_m: float
+    duty: float
+    dwell_s: float
+    reps: int
+    patterns: Sequence[str]
+    progress: Callable[[int, int], None] | None
+    length: float  # a leg's length [m]
+
+
+@dataclass
+class _References:
+    """The runs to fit, the largest dead-reckoned distance driven [m], and how the references were taken."""
+
+    runs: list[PatternRun]
+    travel: float
+    how: str
+
+
+def _drive_beacons(plan: _Plan) -> _References:
+    """Drive the beacon pattern, its stops referenced by averaged beacon fixes."""
+    legs = beacon_pattern(plan.length, plan.reps)
+    run, travel = drive_pattern(plan.make(plan.cfg, plan.seed, True), plan.cfg, "beacons", legs,
+                                references="beacons", max_travel_m=plan.max_travel_m, duty=plan.duty,
+                                dwell_s=plan.dwell_s, progress=plan.progress)
+    return _References([run], travel, f"beacon fixes averaged over {plan.dwell_s:g} s stops, {len(legs)} legs")
+
+
+def _recorded_drives(measured: Mapping[str, Any]) -> _References:
+    """Recorded drives with their hand-measured end poses (nothing is driven)."""
+    runs: list[PatternRun] = []
+    for name, item in measured.items():
+        if not isinstance(item, Mapping) or "run" not in item or "end" not in item:
+            raise ValueError(f"measured[{name!r}]: needs 'run' (a recorded drive) and 'end' (x_m, y_m, psi_deg)")
+        rec = item["run"]
+        run = rec if isinstance(rec, PatternRun) else PatternRun.from_dict(rec)
+        runs.append(with_measured_end(run, tuple(item["end"])))
+    return _References(runs, 0.0, "recorded drives with hand-measured end poses")
+
+
+def _drive_hand_patterns(plan: _Plan, measured: Callable[[str, PatternRun], EndPose] | None) -> _References:
+    """Drive each hand pattern and measure its end pose: by ``measured``, or by the world's true pose if None."""
     runs: list[PatternRun] = []
     travel = 0.0
-    how = ""
-    if method == "beacons":
-        legs = beacon_pattern(length, reps)
-        run, travel = drive_pattern(make(cfg, seed, True), cfg, "beacons", legs, references="beacons",
-                                    max_travel_m=max_travel_m, duty=duty, dwell_s=dwell_s, progress=progress)
-        runs.append(run)
-        how = f"beacon fixes averaged over {dwell_s:g} s stops, {len(legs)} legs"
-    elif isinstance(measured, Mapping):
-        for name, item in measured.items():
-            if not isinstance(item, Mapping) or "run" not in item or "end" not in item:
-                raise ValueError(f"measured[{name!r}]: needs 'run' (a recorded drive) and 'end' (x_m, y_m, psi_deg)")
-            rec = item["run"]
-            run = rec if isinstance(rec, PatternRun) else PatternRun.from_dict(rec)
-            runs.append(with_measured_end(run, tuple(item["end"])))
-        how = "recorded drives with hand-measured end poses"
-    else:
-        for k, name in enumerate(patterns):
-            legs = hand_pattern(name, length)
-            refs = "truth" if measured is None else "none"
-            run, t = drive_pattern(make(cfg, seed + k, False), cfg, name, legs, references=refs,
-                                   max_travel_m=max_travel_m, duty=duty, dwell_s=dwell_s)
-            travel = max(travel, t)
-            if measured is None:
-                x, y, deg = relative_end_pose(run)
-                end: EndPose = (round(x, 3), round(y, 3), round(deg, 1))
-            else:
-                end = measured(name, run)
-            runs.append(with_measured_end(run, end))
-            if progress is not None:
-                progress(k + 1, len(patterns))
-        how = ("hand patterns " + ", ".join(patterns) + (", measured by the world's true pose (simulated tape: "
-               "1 mm, 0.1 deg)" if measured is None else ", measured by hand"))
-    fit = fit_scales(runs)
-    truth_fit: ScaleFit | None = None
-    if method == "beacons" and all(st.truth is not None for r in runs for st in r.stations):
-        # A simulated world: the same fit on the true poses of the same stops, to show the beacons' share of the
-        # error (what the references cost, apart from what the drive does).
-        truth_fit = fit_scales([PatternRun(r.name, r.increments, [
-            Station(st.index, st.truth[0], st.truth[1], st.truth[2]) for st in r.stations if st.truth is not None],
-            True) for r in runs])
+    patterns = plan.patterns
+    for k, name in enumerate(patterns):
+        legs = hand_pattern(name, plan.length)
+        refs = "truth" if measured is None else "none"
+        run, t = drive_pattern(plan.make(plan.cfg, plan.seed + k, False), plan.cfg, name, legs, references=refs,
+                               max_travel_m=plan.max_travel_m, duty=plan.duty, dwell_s=plan.dwell_s)
+        travel = max(travel, t)
+        if measured is None:
+            x, y, deg = relative_end_pose(run)
+            end: EndPose = (round(x, 3), round(y, 3), round(deg, 1))
+        else:
+            end = measured(name, run)
+        runs.append(with_measured_end(run, end))
+        if plan.progress is not None:
+            plan.progress(k + 1, len(patterns))
+    how = ("hand patterns " + ", ".join(patterns) + (", measured by the world's true pose (simulated tape: "
+           "1 mm, 0.1 deg)" if measured is None else ", measured by hand"))
+    return _References(runs, travel, how)
+
+
+def _truth_fit(runs: Sequence[PatternRun]) -> ScaleFit | None:
+    """On a simulated world, the same fit on the true poses of the same stops, to show the beacons' share of the
+    error (what the references cost, apart from what the drive does); None when a stop has no true pose."""
+    if not all(st.truth is not None for r in runs for st in r.stations):
+        return None
+    return fit_scales([PatternRun(r.name, r.increments, [
+        Station(st.index, st.truth[0], st.truth[1], st.truth[2]) for st in r.stations if st.truth is not None],
+        True) for r in runs])
+
+
+def _overrides(fit: ScaleFit) -> dict[str, dict[str, Any]]:
+    """``{"odometry": {...}}`` with the estimated scales, each checked against ``[odometry]``'s bounds."""
     overrides: dict[str, dict[str, Any]] = {"odometry": {}}
     for axis in AXES:
         a = fit.axes[axis]
@@ -763,10 +824,17 @@ def calibrate_odometry(
                                  "[0.5, 1.5]: the references do not match the drive (wrong units? a fix frame "
                                  "rotated?)")
             overrides["odometry"][PARAM_OF[axis]] = round(a.value, 6)
-    evidence: dict[str, Any] = {
-        "method": method, "references": how, "hal": hal if hal_factory is None else "custom",
-        "plant": str(cfg.plant.model) if hasattr(cfg, "plant") else None, "seed": seed,
-        "max_travel_m": max_travel_m, "max_dead_reckoned_travel_m": travel, "duty": duty,
+    return overrides
+
+
+def _evidence(plan: _Plan, method: str, hal: str, refs: _References, fit: ScaleFit,
+              truth_fit: ScaleFit | None) -> dict[str, Any]:
+    """The JSON-able evidence of the calibration."""
+    cfg = plan.cfg
+    return {
+        "method": method, "references": refs.how, "hal": hal,
+        "plant": str(cfg.plant.model) if hasattr(cfg, "plant") else None, "seed": plan.seed,
+        "max_travel_m": plan.max_travel_m, "max_dead_reckoned_travel_m": refs.travel, "duty": plan.duty,
         "scales": {axis: {"value": fit.axes[axis].value, "std_error": fit.axes[axis].std_error,
                           "excitation": fit.axes[axis].excitation, "estimated": fit.axes[axis].estimated}
                    for axis in AXES},
@@ -776,7 +844,12 @@ def calibrate_odometry(
         "scales_from_true_poses": None if truth_fit is None else {
             axis: {"value": truth_fit.axes[axis].value, "std_error": truth_fit.axes[axis].std_error} for axis in AXES},
     }
-    summary = [f"odometry calibration ({method}): {how}; largest dead-reckoned distance {travel:.3f} m "
+
+
+def _summary(method: str, max_travel_m: float, refs: _References, fit: ScaleFit,
+             truth_fit: ScaleFit | None) -> list[str]:
+    """The calibration in lines for people."""
+    summary = [f"odometry calibration ({method}): {refs.how}; largest dead-reckoned distance {refs.travel:.3f} m "
                f"(envelope {max_travel_m:g} m)"]
     for axis in AXES:
         a = fit.axes[axis]
@@ -795,7 +868,7 @@ def calibrate_odometry(
     if truth_fit is not None:
         summary.append("  (simulated world) the same stops' true poses give " + ", ".join(
             f"{PARAM_OF[a]} {truth_fit.axes[a].value:.4f}" for a in AXES))
-    return overrides, evidence, summary
+    return summary
 
 
 # --- the command line --------------------------------------------------------------------------------------------
