@@ -1,8 +1,9 @@
-"""tools/runs/processes.py: a child started with own_session_dying_with does not outlive a SIGKILLed parent."""
+"""tools/runs/processes.py: a child started through dying_with_parent does not outlive a SIGKILLed parent."""
 
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -12,10 +13,12 @@ import pytest
 
 PARENT = """
 import os, subprocess, sys, time
-from mwomr.tools.runs.processes import own_session_dying_with
-child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"],
-                         preexec_fn=own_session_dying_with(os.getpid()) if sys.argv[1] == "guarded" else None,
-                         start_new_session=sys.argv[1] != "guarded")
+from mwomr.tools.runs.processes import dying_with_parent
+argv = [sys.executable, "-c", "import time; time.sleep(60)"]
+child = subprocess.Popen(dying_with_parent(argv) if sys.argv[1] == "guarded" else argv, start_new_session=True)
+# setpriv asks for the signal and then execs: wait for the exec, or a SIGKILL before it would race the request
+while b"time.sleep" not in open(f"/proc/{child.pid}/cmdline", "rb").read():
+    time.sleep(0.01)
 print(child.pid, os.getsid(child.pid), flush=True)
 time.sleep(60)
 """
@@ -31,7 +34,7 @@ def _alive(pid: int) -> bool:
         return f.read().rsplit(")", 1)[1].split()[0] != "Z"
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+@pytest.mark.skipif(shutil.which("setpriv") is None, reason="setpriv (util-linux) is not installed here")
 @pytest.mark.parametrize("how", ["guarded", "unguarded"])
 def test_a_child_dies_with_its_sigkilled_parent_only_when_guarded(how):
     parent = subprocess.Popen([sys.executable, "-c", PARENT, how], stdout=subprocess.PIPE, text=True)

@@ -2,31 +2,17 @@
 
 from __future__ import annotations
 
-import ctypes
-import os
-import signal
+import shutil
 import subprocess
-from typing import Callable
 
-PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
-
-
-def own_session_dying_with(parent_pid: int, sig: int = signal.SIGTERM) -> Callable[[], None]:
-    """A ``preexec_fn``: the child gets a session of its own (a Ctrl-C at the terminal does not reach it) and
-    ``sig`` from the kernel when its parent dies (``PR_SET_PDEATHSIG``), so a parent killed with SIGKILL leaves
-    no child behind (a real-time cyclictest at 1 kHz, say). Where the parent ``parent_pid`` died before the
-    request took, the child ends at once. Without prctl (not Linux) only the session is set."""
-    def preexec() -> None:
-        os.setsid()
-        try:
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(PR_SET_PDEATHSIG, ctypes.c_ulong(sig), ctypes.c_ulong(0), ctypes.c_ulong(0),
-                       ctypes.c_ulong(0))
-        except (OSError, AttributeError):
-            return
-        if os.getppid() != parent_pid:
-            os._exit(1)
-    return preexec
+def dying_with_parent(argv: list[str], sig: str = "TERM") -> list[str]:
+    """``argv`` prefixed so that the kernel sends the child ``sig`` when its parent dies (``PR_SET_PDEATHSIG``,
+    through util-linux's ``setpriv --pdeathsig``, which then execs ``argv`` in the same process): a parent killed
+    with SIGKILL leaves no child behind (a real-time cyclictest waking at 1 kHz, say). Where ``setpriv`` is
+    missing, ``argv`` as it is. Done before the exec rather than in a ``preexec_fn``: Python code between fork and
+    exec can deadlock in a process with threads (a test worker's), and did here (the child never ran cyclictest)."""
+    setpriv = shutil.which("setpriv")
+    return [setpriv, "--pdeathsig", sig, "--", *argv] if setpriv else list(argv)
 
 
 def end_child(proc: subprocess.Popen[bytes], sig: int, grace_s: float) -> None:
