@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -295,12 +296,28 @@ def test_killing_the_firmware_process_trips_the_node_watchdog(tmp_path, mode, bu
         if fw is not None:
             fw.wait(10)
         node.stop()
+        _kill_leftover_cyclictest(tmp_path)
     events = read_events(tmp_path / "node.log")
     trips = [e for e in events if e.get("event") == "state" and e["fault"] == "WATCHDOG_TIMEOUT"]
     assert {e["node"] for e in trips} == {0, 1}
     stats = [e for e in events if e.get("event") == "exit"][-1]["stats"]
     assert stats["duty_seen"] == [0.0, 0.0, 0.0, 0.0]  # the watchdog zeroed every duty
     assert all(n["state"] == "FAULT" and n["watchdog_trips"] >= 1 for n in stats["nodes"])
+
+
+def _kill_leftover_cyclictest(folder) -> None:
+    """A firmware killed with SIGKILL cannot stop the cyclictest it started beside its real-time run (a session of
+    its own, SCHED_FIFO, waking at 1 kHz): end the ones writing into ``folder``, or they load the machine for good."""
+    for proc_dir in Path("/proc").glob("[0-9]*"):
+        try:
+            cmd = (proc_dir / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if cmd and cmd[0].endswith(b"cyclictest") and any(str(folder).encode() in a for a in cmd):
+            try:
+                os.kill(int(proc_dir.name), signal.SIGKILL)
+            except ProcessLookupError:
+                pass
 
 
 def _wait_for(pred, timeout_s):

@@ -2,17 +2,7 @@
 
 from __future__ import annotations
 
-import shutil
 import subprocess
-
-def dying_with_parent(argv: list[str], sig: str = "TERM") -> list[str]:
-    """``argv`` prefixed so that the kernel sends the child ``sig`` when its parent dies (``PR_SET_PDEATHSIG``,
-    through util-linux's ``setpriv --pdeathsig``, which then execs ``argv`` in the same process): a parent killed
-    with SIGKILL leaves no child behind (a real-time cyclictest waking at 1 kHz, say). Where ``setpriv`` is
-    missing, ``argv`` as it is. Done before the exec rather than in a ``preexec_fn``: Python code between fork and
-    exec can deadlock in a process with threads (a test worker's), and did here (the child never ran cyclictest)."""
-    setpriv = shutil.which("setpriv")
-    return [setpriv, "--pdeathsig", sig, "--", *argv] if setpriv else list(argv)
 
 
 def end_child(proc: subprocess.Popen[bytes], sig: int, grace_s: float) -> None:

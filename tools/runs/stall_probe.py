@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
-from .processes import dying_with_parent, end_child
+from .processes import end_child
 
 #: [ms] how far apart a host stall and a FAULT may be and still be called coincident.
 COINCIDENCE_WINDOW_MS = 10.0
@@ -92,9 +92,7 @@ class StallProbe:
         probe._stdout = open(out_dir / "cyclictest.log", "w")
         probe.t_start_mono_s = time.monotonic()
         try:
-            # Its own session, and SIGTERM from the kernel if this process dies without stopping it (a firmware
-            # killed with SIGKILL left SCHED_FIFO cyclictests waking at 1 kHz for good: 8 of them, up to 53 min).
-            probe.proc = subprocess.Popen(dying_with_parent(argv), stdout=probe._stdout, stderr=subprocess.STDOUT,
+            probe.proc = subprocess.Popen(argv, stdout=probe._stdout, stderr=subprocess.STDOUT,
                                           stdin=subprocess.DEVNULL, start_new_session=True)
         except OSError as exc:
             probe._stdout.close()
