@@ -64,10 +64,17 @@ def main(argv: list[str] | None = None) -> int:
         a.log.parent.mkdir(parents=True, exist_ok=True)
     spinners: list[mp.process.BaseProcess] = []
     ctx = mp.get_context("fork")
+    out = open(a.log, "w", newline="") if a.log is not None else None  # before the command: a bad path starts nothing
+    got: list[int] = []
+
+    def _stop(signum: int, _frame: object) -> None:  # SIGTERM as Ctrl-C: the busy loops must not outlive this
+        got.append(signum)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _stop)
     child = subprocess.Popen(cmd) if cmd else None
     loads: list[float] = []
     t0 = time.monotonic()
-    out = open(a.log, "w", newline="") if a.log is not None else None
     writer = csv.writer(out) if out is not None else None
     if writer is not None:
         writer.writerow(["time_s", "load1", "busy_loops"])
@@ -92,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
                 out.flush()
     except KeyboardInterrupt:
         if child is not None:
-            child.send_signal(signal.SIGINT)
+            child.send_signal(got[0] if got else signal.SIGINT)
             child.wait()
     finally:
         for spinner in spinners:
@@ -103,7 +110,8 @@ def main(argv: list[str] | None = None) -> int:
         q = statistics.quantiles(loads, n=10) if len(loads) > 1 else [loads[0]] * 9
         print(f"hold_load: 1-min load average median {statistics.median(loads):.1f} (p10 {q[0]:.1f}, p90 {q[-1]:.1f},"
               f" max {max(loads):.1f}) over {time.monotonic() - t0:.0f} s", file=sys.stderr)
-    return child.returncode if child is not None else 0
+    rc = child.returncode if child is not None else 0
+    return 128 - rc if rc < 0 else rc  # a command ended by signal N: 128 + N, as a shell gives
 
 
 if __name__ == "__main__":
