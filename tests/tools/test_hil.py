@@ -296,7 +296,8 @@ def test_killing_the_firmware_process_trips_the_node_watchdog(tmp_path, mode, bu
         if fw is not None:
             fw.wait(10)
         node.stop()
-        _kill_leftover_cyclictest(tmp_path)
+        left = _end_leftover_cyclictest(tmp_path)  # a safety net: the product's own bounds should leave none
+    assert not left, f"cyclictest(s) {left} outlived the SIGKILLed firmware by more than {ORPHAN_GONE_S} s"
     events = read_events(tmp_path / "node.log")
     trips = [e for e in events if e.get("event") == "state" and e["fault"] == "WATCHDOG_TIMEOUT"]
     assert {e["node"] for e in trips} == {0, 1}
@@ -305,19 +306,81 @@ def test_killing_the_firmware_process_trips_the_node_watchdog(tmp_path, mode, bu
     assert all(n["state"] == "FAULT" and n["watchdog_trips"] >= 1 for n in stats["nodes"])
 
 
-def _kill_leftover_cyclictest(folder) -> None:
-    """A firmware killed with SIGKILL cannot stop the cyclictest it started beside its real-time run (a session of
-    its own, SCHED_FIFO, waking at 1 kHz): end the ones writing into ``folder``, or they load the machine for good."""
+#: [s] how soon after the SIGKILL of the run that started them its node process and its cyclictest must be gone
+#: (0.01 s measured on 2026-12-22 at a load of 8: the kernel's parent-death signal; the rest is for a loaded host).
+ORPHAN_GONE_S = 5.0
+
+
+def _cyclictests_writing_into(folder) -> list[int]:
+    found = []
     for proc_dir in Path("/proc").glob("[0-9]*"):
         try:
             cmd = (proc_dir / "cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
         if cmd and cmd[0].endswith(b"cyclictest") and any(str(folder).encode() in a for a in cmd):
-            try:
-                os.kill(int(proc_dir.name), signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+            found.append(int(proc_dir.name))
+    return found
+
+
+def _end_leftover_cyclictest(folder) -> list[int]:
+    """The cyclictests writing into ``folder`` still running :data:`ORPHAN_GONE_S` after a run's SIGKILL, SIGKILLed
+    here so that none loads the machine for good (SCHED_FIFO, waking at 1 kHz); the test then fails on them."""
+    _wait_for(lambda: not _cyclictests_writing_into(folder), ORPHAN_GONE_S)
+    left = _cyclictests_writing_into(folder)
+    for pid in left:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    return left
+
+
+def _gone(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] == "Z"  # a zombie is dead, waiting to be reaped
+    except FileNotFoundError:
+        return True
+
+
+def _node_ready_pid(node_log: Path) -> int | None:
+    ready = [e for e in read_events(node_log) if e.get("event") == "ready"] if node_log.exists() else []
+    return int(ready[0]["pid"]) if ready else None
+
+
+def test_a_sigkilled_hil_leaves_neither_its_node_process_nor_its_cyclictest(tmp_path):
+    """`mwomr hil --node spawn --mode realtime` killed with SIGKILL mid-run: the node it spawned (its own
+    PR_SET_PDEATHSIG and --parent-pid poll) and the stall probe's cyclictest (setpriv --pdeathsig) end within
+    ORPHAN_GONE_S; the cyclictest was given a --duration from the run's length (60 s: 60 * 1.25 + 60 = 135 s)."""
+    from mwomr.tools.runs import stall_probe as sp
+
+    if sp.cyclictest_path() is None:
+        pytest.skip("cyclictest (Debian's rt-tests) is not installed here: bash tools/dev.sh rt-tests")
+    if subprocess.run(["chrt", "-f", "80", "true"], capture_output=True).returncode != 0:
+        pytest.skip("SCHED_FIFO 80 is refused here (no root, or cpu.rt_runtime_us = 0): cyclictest cannot run")
+    spec = udp_spec()
+    out = tmp_path / "run"
+    hil = subprocess.Popen(
+        [sys.executable, "-m", "mwomr.tools.cli", "hil", "--mode", "realtime", *spec.cli_args(), "--scenario",
+         "circle", "--duration", "60", "--out", str(out), "--no-plots", "--no-frame-log"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        assert _wait_for(lambda: _node_ready_pid(out / "ntsm" / "node.log") and _cyclictests_writing_into(out),
+                         60.0 * WALL_SCALE), "the run never had its node ready and its cyclictest running"
+        node_pid, (ct_pid,) = _node_ready_pid(out / "ntsm" / "node.log"), _cyclictests_writing_into(out)
+        cmd = Path(f"/proc/{ct_pid}/cmdline").read_bytes().split(b"\0")
+        assert cmd[cmd.index(b"-D") + 1] == str(sp.duration_bound_s(60.0)).encode() == b"135"
+        assert hil.poll() is None, hil.stderr.read()
+        hil.kill()
+        hil.wait(10)
+        assert _wait_for(lambda: _gone(node_pid), ORPHAN_GONE_S), "the node process outlived the SIGKILLed hil"
+    finally:
+        if hil.poll() is None:
+            hil.kill()
+            hil.wait(10)
+        left = _end_leftover_cyclictest(out)
+    assert not left, f"cyclictest(s) {left} outlived the SIGKILLed hil by more than {ORPHAN_GONE_S} s"
 
 
 def _wait_for(pred, timeout_s):

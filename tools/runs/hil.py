@@ -274,7 +274,7 @@ def run_hil(
     """
     raise_if_signalled()  # a signal already stopped a run in this process: start no other
     s = _HilSession(cfg=cfg, scenario=scenario, mode=mode, spec=_checked_spec(cfg, mode, node, spec), seed=seed,
-                    out_dir=out_dir, node=node, rt_priority=rt_priority, hook=hook)
+                    out_dir=out_dir, node=node, rt_priority=rt_priority, hook=hook, duration_s=duration_s)
     guard, own_guard = _take_guard(guard, handle_signals)
     early: Interrupted | None = None
     probe_result: dict[str, Any] | None = None
@@ -329,7 +329,9 @@ def _set_up(s: _HilSession, guard: StopOnSignals, on_node_started: Callable[[Nod
             "node": s.node if s.spec.interface != "virtual" else "in-process",
             "rt_priority": s.rt_applied, "config": str(config_path) if config_path is not None else None}
     if s.realtime and stall_probe:
-        s.probe = _start_probe(s.cfg, s.out_dir)
+        # the run's planned length bounds the probe's own (an orphan of a SIGKILLed run ends by itself)
+        run_s = make_reference(s.scenario, s.cfg).duration_s if s.duration_s is None else s.duration_s
+        s.probe = _start_probe(s.cfg, s.out_dir, float(run_s))
     return meta
 
 
@@ -354,6 +356,7 @@ class _HilSession:
     gc_was_enabled: bool = True
     rt_applied: int = 0  # the SCHED_FIFO priority this process got (0: none)
     old_policy: tuple[int, Any] | None = None  # the scheduler policy and param to restore
+    duration_s: float | None = None  # [s] the run's length (None: the scenario's)
 
     def __post_init__(self) -> None:
         self.hal_kwargs.setdefault("mode", self.mode)
@@ -459,14 +462,14 @@ def _enter_realtime(s: _HilSession) -> None:
         gc.freeze()
 
 
-def _start_probe(cfg: Config, out_dir: Path | None) -> Any:
+def _start_probe(cfg: Config, out_dir: Path | None, run_s: float) -> Any:
     """``cyclictest`` beside the loop from its start: an independent witness of the host's stalls (its files in
     ``out_dir``, else a scratch folder)."""
     from .stall_probe import StallProbe
 
     return StallProbe.start(out_dir if out_dir is not None else Path(os.environ.get("TMPDIR", "/tmp"))
                             / f"mwomr-probe-{os.getpid()}-{time.monotonic_ns()}",
-                            int(cfg.realtime.priority), spike_us=1000)
+                            int(cfg.realtime.priority), spike_us=1000, run_s=run_s)
 
 
 def _tear_down(s: _HilSession) -> dict[str, Any] | None:

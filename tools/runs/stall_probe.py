@@ -20,26 +20,46 @@ not run; it coincides with a FAULT at time F when F lies in [T - L - window, T +
 
 Where cyclictest is missing (``bash tools/dev.sh rt-tests`` installs it as root) or refused, the probe says why
 (``available: False``) and the run goes on without it.
+
+No cyclictest outlives its run by more than a bound (it runs at SCHED_FIFO in a session of its own, waking at
+1 kHz: a firmware killed with SIGKILL once left 8 of them behind, up to 53 min old), on every path:
+
+* its own ``--duration`` (``-D``): the run's planned length plus :data:`DURATION_MARGIN_FRACTION` of it plus
+  :data:`DURATION_MARGIN_S` (:func:`duration_bound_s`), so that even an orphan nobody signals ends by itself;
+* the kernel's parent-death signal (SIGTERM, which cyclictest takes as Ctrl-C) through ``setpriv --pdeathsig``
+  and a parent check (:func:`~mwomr.tools.runs.processes.dying_with_parent`), started from the main thread: a
+  SIGKILLed starter takes its cyclictest with it within a fraction of a second. Where that cannot be had (no
+  setpriv, or started off the main thread) one warning line says so and the duration bounds it alone.
+
+A run of no planned length (``run_s`` None) gets no ``-D``: there the parent-death signal is the only bound, and
+without it the probe does not start (``available: False``, saying why) rather than risk an orphan for good.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import shutil
 import signal
 import subprocess
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
-from .processes import end_child
+from .processes import dying_with_parent, end_child
 
 #: [ms] how far apart a host stall and a FAULT may be and still be called coincident.
 COINCIDENCE_WINDOW_MS = 10.0
 #: How many of the largest stalls the summary lists.
 LARGEST = 10
+#: [s] cyclictest's ``--duration`` beyond the run's planned length: the set-up between the probe's start and the
+#: loop's first cycle (the nodes' first answers) and the telemetry written after its last, on a loaded machine.
+DURATION_MARGIN_S = 60.0
+#: ... plus this fraction of the planned length (a real-time run's wall time can exceed it: late cycles).
+DURATION_MARGIN_FRACTION = 0.25
 
 _SPIKE = re.compile(r"T:\s*(\d+)\s+Spike:\s*(\d+):\s*TS:\s*(\d+)")
 _STAT = re.compile(r"#\s*(Min|Avg|Max) Latencies:\s*(\d+)")
@@ -50,6 +70,14 @@ _OVERFLOWS = re.compile(r"#\s*Histogram Overflows:\s*(\d+)")
 def cyclictest_path() -> Optional[str]:
     """The ``cyclictest`` executable, or None."""
     return shutil.which("cyclictest")
+
+
+def duration_bound_s(run_s: float) -> int:
+    """cyclictest's ``--duration`` [s, whole] for a run planned to last ``run_s`` [s]: ``run_s`` plus
+    :data:`DURATION_MARGIN_FRACTION` of it plus :data:`DURATION_MARGIN_S`, rounded up."""
+    if not (math.isfinite(run_s) and run_s > 0.0):
+        raise ValueError(f"run_s {run_s!r}: must be a finite number of seconds > 0")
+    return int(math.ceil(run_s * (1.0 + DURATION_MARGIN_FRACTION) + DURATION_MARGIN_S))
 
 
 @dataclass
@@ -65,14 +93,18 @@ class StallProbe:
     why_not: Optional[str] = None  # set when the probe could not run
     argv: list[str] = field(default_factory=list)
     t_start_mono_s: float = 0.0
+    duration_s: Optional[int] = None  # [s] cyclictest's own --duration (None: none, a run of no planned length)
+    orphan_bound: str = ""  # what ends it if the run dies without stopping it (metrics: "orphan_bound")
     _stdout: Any = None
 
     @classmethod
     def start(cls, out_dir: Path, priority: int, spike_us: int = 1000, hist_max_us: int = 20000,
-              run_cpus: int = 2) -> "StallProbe":
+              run_cpus: int = 2, run_s: Optional[float] = None) -> "StallProbe":
         """Start cyclictest at SCHED_FIFO ``priority`` (the loop's), 1 ms interval, recording every wake-up later
         than ``spike_us`` [us] with its time. Pinned to the last CPU when there are more than ``run_cpus`` (the
-        loop and the node process); otherwise unpinned, sharing the CPUs with the run."""
+        loop and the node process); otherwise unpinned, sharing the CPUs with the run. ``run_s`` [s]: the run's
+        planned length, which bounds cyclictest's own (:func:`duration_bound_s`); None: no planned length (then
+        only with the parent-death signal, see the module's doc)."""
         out_dir.mkdir(parents=True, exist_ok=True)
         ncpu = os.cpu_count() or 1
         cpu = ncpu - 1 if ncpu > run_cpus else None
@@ -84,15 +116,30 @@ class StallProbe:
         argv = [exe, "-m", "-i", "1000", "-q", f"--spike={probe.spike_us}", "--spike-nodes=100000",
                 f"-h{probe.hist_max_us}", f"--histfile={out_dir / 'cyclictest_hist.txt'}",
                 f"--json={out_dir / 'cyclictest.json'}"]
+        if run_s is not None:
+            probe.duration_s = duration_bound_s(float(run_s))
+            argv += ["-D", str(probe.duration_s)]
         if probe.priority > 0:
             argv += ["-p", str(probe.priority)]
         if cpu is not None:
             argv += ["-a", str(cpu)]
         probe.argv = argv
+        guarded, why_unguarded = dying_with_parent(argv)
+        if why_unguarded is not None:
+            if probe.duration_s is None:
+                probe.why_not = (f"a run of no planned length and no parent-death signal ({why_unguarded}): an "
+                                 "orphaned cyclictest would run for good")
+                return probe
+            print(f"mwomr: warning: stall probe: {why_unguarded}: a cyclictest orphaned by a killed run ends by "
+                  f"its --duration {probe.duration_s} s only", file=sys.stderr)
+        bound = f"--duration {probe.duration_s} s" if probe.duration_s is not None else ""
+        probe.orphan_bound = (f"{bound} only ({why_unguarded})" if why_unguarded is not None
+                              else "parent-death signal" + (f" and {bound}" if bound else ""))
         probe._stdout = open(out_dir / "cyclictest.log", "w")
         probe.t_start_mono_s = time.monotonic()
         try:
-            probe.proc = subprocess.Popen(argv, stdout=probe._stdout, stderr=subprocess.STDOUT,
+            # A session of its own (a Ctrl-C at the terminal reaches the run, which stops it in order).
+            probe.proc = subprocess.Popen(guarded, stdout=probe._stdout, stderr=subprocess.STDOUT,
                                           stdin=subprocess.DEVNULL, start_new_session=True)
         except OSError as exc:
             probe._stdout.close()
@@ -103,6 +150,7 @@ class StallProbe:
         """SIGINT (cyclictest then writes its histogram and JSON), wait, and return :func:`read_results`."""
         if self.proc is None:
             return {"available": False, "why": self.why_not}
+        ended_before_stop = self.proc.poll() is not None  # by its --duration (the run outlasted the bound), or died
         try:
             end_child(self.proc, signal.SIGINT, timeout_s)
         finally:
@@ -110,7 +158,8 @@ class StallProbe:
         res = read_results(self.out_dir)
         res.update({"available": True, "argv": self.argv, "priority": self.priority, "cpu": self.cpu,
                     "exit_status": self.proc.returncode, "spike_us": self.spike_us,
-                    "t_start_monotonic_s": self.t_start_mono_s})
+                    "t_start_monotonic_s": self.t_start_mono_s, "duration_s": self.duration_s,
+                    "orphan_bound": self.orphan_bound, "ended_before_stop": ended_before_stop})
         if self.proc.returncode not in (0, -signal.SIGINT) and not res.get("samples"):
             res["available"] = False
             res["why"] = f"cyclictest exited with status {self.proc.returncode}: " + (
