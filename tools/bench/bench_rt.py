@@ -104,7 +104,8 @@ def bench_realtime_loop(cfg: Config, rate_hz: float, duration_s: float, settings
 
     # cyclictest beside the loop, at its priority: the host's stalls measured independently of the loop's clock.
     with tempfile.TemporaryDirectory(prefix="mwomr-bench-probe-") as scratch:
-        probe = StallProbe.start(Path(scratch), int(cfg.realtime.priority), spike_us=int(1e6 / rate_hz))
+        probe = StallProbe.start(Path(scratch), int(cfg.realtime.priority), spike_us=int(1e6 / rate_hz),
+                                 run_s=n / rate_hz)  # bounds an orphan's life (a SIGKILLed bench)
         try:
             loop, clock, cpu_share = _one_run(cfg, rate_hz, n, settings, how)
         finally:
