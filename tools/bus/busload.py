@@ -114,7 +114,7 @@ class BusLoad:
         return d
 
 
-def _attribute(obj: Any, name: str) -> Any:
+def dbc_attribute(obj: Any, name: str) -> Any:
     """A DBC attribute of a message or database, or None; cantools keeps them under ``.dbc.attributes``."""
     dbc = getattr(obj, "dbc", None)
     attrs = getattr(dbc, "attributes", None) or {}
@@ -122,18 +122,48 @@ def _attribute(obj: Any, name: str) -> Any:
     return None if attr is None else attr.value
 
 
-def _rate_source_is_loop(db: Any, message: Any) -> bool:
-    value = _attribute(message, RATE_ATTRIBUTE)
-    if value is None:
-        return False
-    if isinstance(value, str):
-        return value == LOOP_RATE
-    # cantools stores an ENUM attribute set in BA_ as the index into the definition's choices.
-    definition = (getattr(db.dbc, "attribute_definitions", None) or {}).get(RATE_ATTRIBUTE)
+def enum_attribute(db: Any, obj: Any, name: str) -> Any:
+    """An ENUM attribute's choice, or the raw value (a string or number), or None.
+
+    cantools stores an ENUM attribute set in ``BA_`` as the index into the definition's choices.
+    """
+    value = dbc_attribute(obj, name)
+    definition = (getattr(db.dbc, "attribute_definitions", None) or {}).get(name)
     choices = getattr(definition, "choices", None)
-    if choices and isinstance(value, int) and 0 <= value < len(choices):
-        return bool(choices[value] == LOOP_RATE)
-    return False
+    if isinstance(value, int) and choices and 0 <= value < len(choices):
+        return choices[value]
+    return value
+
+
+def check_loop_rate(rate_hz: Any) -> None:
+    """``rate_hz`` a finite number > 0, or :class:`BusLoadError`."""
+    if isinstance(rate_hz, bool) or not isinstance(rate_hz, (int, float)) or not math.isfinite(rate_hz) \
+            or rate_hz <= 0:
+        raise BusLoadError(f"rate_hz = {rate_hz!r}: must be a finite number > 0 [Hz]")
+
+
+def check_bitrate(name: str, value: Any, high: int) -> int:
+    """``value`` an integer bit rate in 1..``high`` [bit/s], or :class:`BusLoadError` naming it ``name``."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= high:
+        raise BusLoadError(f"{name} = {value!r}: must be an integer in 1..{high} [bit/s]")
+    return value
+
+
+def dbc_bitrate(db: Any, attribute: str, default: int) -> int:
+    """The database's bit-rate attribute (``Baudrate``, ``BaudrateCANFD``) when it is a positive integer, else
+    ``default``."""
+    value = dbc_attribute(db, attribute)
+    return int(value) if isinstance(value, int) and value > 0 else default
+
+
+def message_rate(db: Any, message: Any, rate_hz: float) -> tuple[float, str]:
+    """How often ``message`` is sent [Hz] and why (module docstring, "Rates"): ``(rate_hz, "loop")`` when its
+    ``MwomrRateSource`` is ``LoopRate``, ``(1000 / GenMsgCycleTime, "cycle_time")``, or ``(0, "event")``."""
+    if enum_attribute(db, message, RATE_ATTRIBUTE) == LOOP_RATE:
+        return float(rate_hz), "loop"
+    if message.cycle_time:
+        return 1000.0 / message.cycle_time, "cycle_time"
+    return 0.0, "event"
 
 
 def load_dbc(path: Path) -> Any:
@@ -178,15 +208,11 @@ def compute_busload(
     BusLoadError
         A bad rate or bit rate, or a DBC that is missing, unreadable, or not classic CAN.
     """
-    if isinstance(rate_hz, bool) or not isinstance(rate_hz, (int, float)) or not math.isfinite(rate_hz) \
-            or rate_hz <= 0:
-        raise BusLoadError(f"rate_hz = {rate_hz!r}: must be a finite number > 0 [Hz]")
+    check_loop_rate(rate_hz)
     db = load_dbc(dbc_path)
     if bitrate is None:
-        dbc_rate = _attribute(db, "Baudrate")
-        bitrate = int(dbc_rate) if isinstance(dbc_rate, int) and dbc_rate > 0 else DEFAULT_BITRATE
-    if isinstance(bitrate, bool) or not isinstance(bitrate, int) or not 1 <= bitrate <= MAX_CLASSIC_BITRATE:
-        raise BusLoadError(f"bitrate = {bitrate!r}: must be an integer in 1..{MAX_CLASSIC_BITRATE} [bit/s]")
+        bitrate = dbc_bitrate(db, "Baudrate", DEFAULT_BITRATE)
+    bitrate = check_bitrate("bitrate", bitrate, MAX_CLASSIC_BITRATE)
     if not db.messages:
         raise BusLoadError(f"DBC file {str(dbc_path)!r}: has no messages")
 
@@ -195,12 +221,7 @@ def compute_busload(
         if getattr(m, "is_fd", False) or m.length > 8:
             raise BusLoadError(f"message {m.name} (0x{m.frame_id:X}): {m.length} bytes or CAN FD; classic CAN only")
         bits = frame_bits_worst_case(m.length, extended=bool(m.is_extended_frame))
-        if _rate_source_is_loop(db, m):
-            rate, source = float(rate_hz), "loop"
-        elif m.cycle_time:
-            rate, source = 1000.0 / m.cycle_time, "cycle_time"
-        else:
-            rate, source = 0.0, "event"
+        rate, source = message_rate(db, m, rate_hz)
         rows.append((m, bits, rate, source))
 
     total = sum(bits * rate for _, bits, rate, _ in rows)

@@ -49,14 +49,14 @@ Load
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
 from ...hal.can.protocol import DBC_PATH
-from .busload import LIMIT_PCT, BusLoadError, frame_bits_worst_case, load_dbc
+from .busload import (LIMIT_PCT, BusLoadError, check_bitrate, check_loop_rate, dbc_bitrate, enum_attribute,
+                      frame_bits_worst_case, load_dbc, message_rate)
 
 FD_DBC = DBC_PATH.with_name("mwomr_fd.dbc")
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)  # [bytes] by DLC code
@@ -66,27 +66,6 @@ DEFAULT_NOMINAL = 1_000_000
 DEFAULT_DATA = 5_000_000
 SOURCE = ("ISO 11898-1:2015 field widths and stuffing rules (Vector e-learning 'Bit stuffing for CAN FD'); "
           "dynamic-stuffing bound of Davis, Burns, Bril, Lukkien (2007), Real-Time Systems 35(3):239-272")
-
-
-def _attribute(obj: Any, name: str) -> Any:
-    """A DBC attribute of a message or database as cantools keeps it (``.dbc.attributes``), or None."""
-    attrs = getattr(getattr(obj, "dbc", None), "attributes", None) or {}
-    attr = attrs.get(name)
-    return None if attr is None else attr.value
-
-
-def _enum_value(db: Any, obj: Any, name: str) -> Any:
-    """An ENUM attribute's choice (cantools stores the index of a BA_ value), or the raw value, or None."""
-    value = _attribute(obj, name)
-    definition = (getattr(db.dbc, "attribute_definitions", None) or {}).get(name)
-    choices = getattr(definition, "choices", None)
-    if isinstance(value, int) and choices and 0 <= value < len(choices):
-        return choices[value]
-    return value
-
-
-# (The two helpers above repeat what tools/bus/busload.py does privately, so that this module depends on its
-# public names only while issue 16 reworks it; phase 2 may fold this module into busload.)
 
 
 @dataclass(frozen=True)
@@ -173,12 +152,6 @@ class FdBusLoad:
         return d
 
 
-def _check_rate(name: str, value: Any, high: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= high:
-        raise BusLoadError(f"{name} = {value!r}: must be an integer in 1..{high} [bit/s]")
-    return value
-
-
 def compute_fd_busload(
     dbc_path: Path = FD_DBC,
     rate_hz: float = 1000.0,
@@ -204,18 +177,14 @@ def compute_fd_busload(
     BusLoadError
         Bad rates, or a DBC that is missing, unreadable or has a length CAN FD does not have.
     """
-    if isinstance(rate_hz, bool) or not isinstance(rate_hz, (int, float)) or not math.isfinite(rate_hz) \
-            or rate_hz <= 0:
-        raise BusLoadError(f"rate_hz = {rate_hz!r}: must be a finite number > 0 [Hz]")
+    check_loop_rate(rate_hz)
     db = load_dbc(dbc_path)
     if nominal_bps is None:
-        v = _attribute(db, "Baudrate")
-        nominal_bps = int(v) if isinstance(v, int) and v > 0 else DEFAULT_NOMINAL
+        nominal_bps = dbc_bitrate(db, "Baudrate", DEFAULT_NOMINAL)
     if data_bps is None:
-        v = _attribute(db, "BaudrateCANFD")
-        data_bps = int(v) if isinstance(v, int) and v > 0 else DEFAULT_DATA
-    nominal_bps = _check_rate("nominal bit rate", nominal_bps, MAX_NOMINAL_BITRATE)
-    data_bps = _check_rate("data bit rate", data_bps, MAX_DATA_BITRATE)
+        data_bps = dbc_bitrate(db, "BaudrateCANFD", DEFAULT_DATA)
+    nominal_bps = check_bitrate("nominal bit rate", nominal_bps, MAX_NOMINAL_BITRATE)
+    data_bps = check_bitrate("data bit rate", data_bps, MAX_DATA_BITRATE)
     if data_bps < nominal_bps:
         raise BusLoadError(f"data bit rate {data_bps} below the nominal {nominal_bps}: BRS cannot slow a frame down")
     rows = []
@@ -223,17 +192,12 @@ def compute_fd_busload(
         fd = bool(getattr(m, "is_fd", False))
         if not fd and m.length > 8:
             raise BusLoadError(f"message {m.name} (0x{m.frame_id:X}): {m.length} bytes but not CAN FD")
-        brs = fd and _enum_value(db, m, "CANFD_BRS") != "0"
+        brs = fd and enum_attribute(db, m, "CANFD_BRS") != "0"
         if fd:
             bits = fd_frame_bits_worst_case(m.length, bool(m.is_extended_frame), brs)
         else:  # a classic frame on the FD bus: Davis's length, all at the nominal rate
             bits = FdFrameBits(m.length, frame_bits_worst_case(m.length, bool(m.is_extended_frame)), 0, False)
-        if _enum_value(db, m, "MwomrRateSource") == "LoopRate":
-            rate, source = float(rate_hz), "loop"
-        elif m.cycle_time:
-            rate, source = 1000.0 / m.cycle_time, "cycle_time"
-        else:
-            rate, source = 0.0, "event"
+        rate, source = message_rate(db, m, rate_hz)
         rows.append((m, bits, bits.time_s(nominal_bps, data_bps), rate, source))
     busy = sum(t * r for _, _, t, r, _ in rows)
     frames = tuple(
