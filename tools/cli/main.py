@@ -59,6 +59,14 @@ class OneLineParser(argparse.ArgumentParser):
         sys.exit(EXIT_BAD_INPUT)
 
 
+class RaisingParser(argparse.ArgumentParser):
+    """argparse with its errors raised as one-line ``ValueError``s, not its usage block and exit: for a module's
+    own ``main`` that reports them (and its other bad input) itself, one line and exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        raise ValueError(message)
+
+
 def version() -> str:
     """The installed package's version (the source tree's ``mwomr.__version__`` when it is not installed)."""
     try:

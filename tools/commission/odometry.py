@@ -44,13 +44,14 @@ import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, NoReturn, Sequence, Union
+from typing import Any, Callable, Mapping, Sequence, Union
 
 import numpy as np
 
 from ...firmware.config import Config, ConfigError
 from ...firmware.fpga.personality import encoder_delta
 from ...hal import Hal
+from ..cli.main import RaisingParser
 
 AXES = ("sideways", "forward", "rotation")
 #: The ``[odometry]`` parameter of each direction.
@@ -898,16 +899,9 @@ def _prompt(name: str, run: PatternRun) -> EndPose:
             print(e, file=sys.stderr)
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse, with its errors as one line (ValueError) instead of usage + message and exit."""
-
-    def error(self, message: str) -> NoReturn:
-        raise ValueError(message)
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The module's flags (:func:`main`)."""
-    p = _Parser(
+    p = RaisingParser(
         prog="python -m mwomr.tools.commission.odometry",
         description="Calibrate the odometry: estimate [odometry] sideways_scale, forward_scale and rotation_scale "
                     "from beacon fixes or hand-measured end poses, and print them as robot.toml overrides with "

@@ -12,15 +12,11 @@ dead-reckoning drift. docs/odometry.md quotes its output.
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
-from typing import NoReturn, Sequence
+from typing import Sequence
 
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        raise ValueError(message)
+from ..cli.main import RaisingParser
 
 
 def _floats3(text: str) -> tuple[float, float, float]:
@@ -33,7 +29,7 @@ def _floats3(text: str) -> tuple[float, float, float]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The study's command line (module docstring); one line and exit 2 on bad input."""
-    p = _Parser(prog="python -m mwomr.tools.studies.odometry_study", description=__doc__.split("\n\n")[0])
+    p = RaisingParser(prog="python -m mwomr.tools.studies.odometry_study", description=__doc__.split("\n\n")[0])
     p.add_argument("--plant", choices=("ideal", "mujoco"), default="mujoco")
     p.add_argument("--method", choices=("hand", "beacons"), default="hand")
     p.add_argument("--cal-seed", type=int, default=100, help="the calibration's world seed (not in --seeds)")

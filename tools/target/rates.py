@@ -14,10 +14,11 @@ that estimate. Exit 0, or 2 for bad input.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
-from typing import Any, NoReturn
+from typing import Any
+
+from ..cli.main import RaisingParser
 
 LAWS = ("ntsm", "csm", "ntsm-smooth")
 WORLDS = ("ideal", "mujoco")
@@ -55,16 +56,9 @@ def rate_run(world: str, law: str, period_s: float, duration_s: float = 3.0, see
             "psi_q": (float(psi[q3].max()), float(psi[q4].max())), "true_q4": float(true_e[q4].max())}
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse's errors as one line (main prints it), not its usage block and exit."""
-
-    def error(self, message: str) -> NoReturn:
-        raise ValueError(message)
-
-
 def main(argv: list[str] | None = None) -> int:
-    ap = _Parser(prog="python -m mwomr.tools.target.rates",
-                                 description=(__doc__ or "").split("\n\n")[0])
+    ap = RaisingParser(prog="python -m mwomr.tools.target.rates",
+                       description=(__doc__ or "").split("\n\n")[0])
     ap.add_argument("--world", choices=WORLDS, default="ideal")
     ap.add_argument("--laws", default=",".join(LAWS), help="comma-separated, of " + ", ".join(LAWS))
     ap.add_argument("--duration", type=float, default=3.0, help="[s] per run (> 0)")
