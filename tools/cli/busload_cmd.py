@@ -9,9 +9,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from typing import Callable, TypeVar
 
 from ..errors import CliError
 from .args import check_in_file
+
+T = TypeVar("T")
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -49,15 +52,20 @@ def _max_rate_hz() -> float:
 MAX_RATE_HZ = _max_rate_hz()  # [Hz] 10 kHz today
 
 
+def _parsed(text: str, convert: Callable[[str], T], message: str) -> T:
+    """``convert(text)``, or a CliError saying ``message`` when it is not a number of that kind."""
+    try:
+        return convert(text)
+    except ValueError:
+        raise CliError(message) from None
+
+
 def _rate(text: str | None) -> float:
     from ..bus.busload import DEFAULT_RATE_HZ
 
     if text is None:
         return DEFAULT_RATE_HZ
-    try:
-        value = float(text)
-    except ValueError:
-        raise CliError(f"--rate-hz = {text!r}: must be a number > 0 [Hz]") from None
+    value = _parsed(text, float, f"--rate-hz = {text!r}: must be a number > 0 [Hz]")
     if not math.isfinite(value) or value <= 0:
         raise CliError(f"--rate-hz = {text!r}: must be a finite number > 0 [Hz]")
     if value > MAX_RATE_HZ:
@@ -71,10 +79,7 @@ def _bitrate(text: str | None) -> int | None:
 
     if text is None:
         return None
-    try:
-        value = int(text)
-    except ValueError:
-        raise CliError(f"--bitrate = {text!r}: must be an integer [bit/s]") from None
+    value = _parsed(text, int, f"--bitrate = {text!r}: must be an integer [bit/s]")
     if not 1 <= value <= MAX_CLASSIC_BITRATE:
         raise CliError(f"--bitrate = {text!r}: must be in 1..{MAX_CLASSIC_BITRATE} [bit/s] (classic CAN)")
     return value
