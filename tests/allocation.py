@@ -13,19 +13,16 @@ import tracemalloc
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
+from mwomr.tools.bench.bench_memory import container_counts as live_counts
+
 # The mutable containers a cycle could leak (tuples and sets come and go with the interpreter's and the test
 # machinery's own work).
 CONTAINERS = ("list", "dict", "bytearray", "array", "deque")
 
 
 def container_counts(kinds: Sequence[str] = CONTAINERS) -> dict[str, int]:
-    """How many live objects of each named type the garbage collector tracks."""
-    counts = dict.fromkeys(kinds, 0)
-    for o in gc.get_objects():
-        t = type(o).__name__
-        if t in counts:
-            counts[t] += 1
-    return counts
+    """How many live objects of each named type the garbage collector tracks (the benchmarks' own count)."""
+    return live_counts(kinds)
 
 
 @dataclass

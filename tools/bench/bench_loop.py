@@ -32,6 +32,7 @@ from ...firmware.saturation import saturate
 from ...hal.loopback import LoopbackHal
 from ...host_sim.world import make_world
 from ...firmware.rt.stats import percentile
+from .bench_memory import container_counts
 
 #: The cycle's parts, in cycle order, as the budget table lists them.
 PARTS: tuple[str, ...] = ("read", "estimate", "dead_reckon", "reference", "law", "saturate", "write", "log")
@@ -349,15 +350,6 @@ def bench_parts(cfg: Config, deltas: Sequence[int], snapshots: int, calls_per_sn
 _TRACKED_TYPES = ("list", "dict", "array", "tuple")
 
 
-def _container_counts() -> dict[str, int]:
-    counts = dict.fromkeys(_TRACKED_TYPES, 0)
-    for o in gc.get_objects():
-        t = type(o).__name__
-        if t in counts:
-            counts[t] += 1
-    return counts
-
-
 def bench_allocation(cfg: Config, deltas: Sequence[int], cycles: int = 10000, warmup: int = 3000,
                      law: str = "ntsm", scenario: str = "circle") -> dict[str, Any]:
     """Net traced bytes (files under firmware/ and hal/) and net gc-tracked objects over ``cycles`` cycles.
@@ -397,12 +389,12 @@ def bench_allocation(cfg: Config, deltas: Sequence[int], cycles: int = 10000, wa
         m0 = traced()
         # Count right around the measured cycles, so that the measurement's own objects are not counted.
         gc.collect()
-        kinds0 = _container_counts()
+        kinds0 = container_counts(_TRACKED_TYPES)
         objs0 = len(gc.get_objects())
         run(cycles)
         gc.collect()
         objs1 = len(gc.get_objects())
-        kinds1 = _container_counts()
+        kinds1 = container_counts(_TRACKED_TYPES)
         m1 = traced()
     finally:
         if not was_tracing:

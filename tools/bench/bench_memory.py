@@ -15,12 +15,13 @@ criterion is the ratio: RSS flat within 10 % after the first minute, and the dis
 
 from __future__ import annotations
 
+import gc
 import os
 import shutil
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 _PAGE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
 
@@ -32,6 +33,16 @@ def rss_bytes() -> int:
             return int(fh.read().split()[1]) * _PAGE
     except (OSError, IndexError, ValueError):
         return 0
+
+
+def container_counts(kinds: Sequence[str]) -> dict[str, int]:
+    """How many live objects of each named type (``"list"``, ``"dict"``, ...) the garbage collector tracks."""
+    counts = dict.fromkeys(kinds, 0)
+    for o in gc.get_objects():
+        t = type(o).__name__
+        if t in counts:
+            counts[t] += 1
+    return counts
 
 
 def dir_bytes(path: Path) -> int:
