@@ -859,8 +859,8 @@ EQUIVALENT_MUTANTS = [
 ] + [
     ("if d <= -1.0:", "if d < -1.0:", "at d == -1.0 exactly the next branch gives round(-1.0 * 32767), the same "
      "-DUTY_RAW_MAX"),
-    ("if result is not OK:", "if result != OK:", "Result members are singletons and an IntEnum compares by value"),
-    ("if result is not OK:", "if result > OK:", "every Result is >= OK (0): > OK is is not OK"),
+    ("if result is OK:", "if result == OK:", "Result members are singletons and an IntEnum compares by value"),
+    ("if result is OK:", "if result <= OK:", "every Result is >= OK (0): <= OK is is OK"),
     ("if delta == 0 or delta > rx.max_delta:", "if delta <= 0 or delta > rx.max_delta:",
      "delta is masked with 0x0F, so it is never negative"),
     ("return CRC8_TABLE[CRC8_TABLE[CRC8_INIT ^ (data_id & 0xFF)] ^ (data_id >> 8)]",

@@ -214,7 +214,19 @@ def _wheel_buffer(buf: MutableSequence[_N] | None, fill: _N, name: str) -> Mutab
 # Receive-side state, one object per message and node, owned by the caller.
 
 
-class CommandRx:
+class _MessageRx:
+    """What every receive state has: the node, the message's arbitration ID, its E2E state and length errors."""
+
+    __slots__ = ("node", "arbitration_id", "e2e", "bad_length")
+
+    def __init__(self, node: int, ids: Sequence[int], data_ids: Sequence[int], max_delta: int) -> None:
+        self.node = _check_node(node)
+        self.arbitration_id = ids[node]
+        self.e2e = E2ERx(data_ids[node], max_delta)
+        self.bad_length = 0
+
+
+class CommandRx(_MessageRx):
     """Node-side receive state of the command frames to one node, and the last accepted command.
 
     Parameters
@@ -240,25 +252,21 @@ class CommandRx:
         Frames rejected for their length.
     """
 
-    __slots__ = ("node", "arbitration_id", "wheel_a", "wheel_b", "e2e", "duties", "mode", "bad_length", "raw_a",
-                 "raw_b", "counter")
+    __slots__ = ("wheel_a", "wheel_b", "duties", "mode", "raw_a", "raw_b", "counter")
 
     def __init__(
         self, node: int, duties: MutableSequence[float] | None = None, max_delta: int = DEFAULT_MAX_DELTA
     ) -> None:
-        self.node = _check_node(node)
-        self.arbitration_id = CMD_IDS[node]
+        super().__init__(node, CMD_IDS, CMD_DATA_IDS, max_delta)
         self.wheel_a, self.wheel_b = NODE_WHEELS[node]
-        self.e2e = E2ERx(CMD_DATA_IDS[node], max_delta)
         self.duties = _wheel_buffer(duties, 0.0, "duties")
         self.mode = int(CommandMode.DISABLE)
-        self.bad_length = 0
         self.raw_a = 0  # the last accepted command's raw int16 duty words and alive counter (the clear exchange)
         self.raw_b = 0
         self.counter = -1
 
 
-class FeedbackRx:
+class FeedbackRx(_MessageRx):
     """Firmware-side receive state of one node's feedback frames, and the unwrapped U32 encoder counters.
 
     Parameters
@@ -283,18 +291,13 @@ class FeedbackRx:
     bad_length : int
     """
 
-    __slots__ = (
-        "node", "arbitration_id", "wheel_a", "wheel_b", "e2e", "counts_u32", "flags", "synced",
-        "count_a", "count_b", "bad_length",
-    )
+    __slots__ = ("wheel_a", "wheel_b", "counts_u32", "flags", "synced", "count_a", "count_b")
 
     def __init__(
         self, node: int, counts_u32: MutableSequence[int] | None = None, max_delta: int = DEFAULT_MAX_DELTA
     ) -> None:
-        self.node = _check_node(node)
-        self.arbitration_id = FEEDBACK_IDS[node]
+        super().__init__(node, FEEDBACK_IDS, FEEDBACK_DATA_IDS, max_delta)
         self.wheel_a, self.wheel_b = NODE_WHEELS[node]
-        self.e2e = E2ERx(FEEDBACK_DATA_IDS[node], max_delta)
         self.counts_u32 = _wheel_buffer(counts_u32, 0, "counts_u32")
         self.flags = 0
         self.synced = False
@@ -302,7 +305,6 @@ class FeedbackRx:
         # its output list.
         self.count_a = 0
         self.count_b = 0
-        self.bad_length = 0
 
     def reset(self) -> None:
         """Start the unwrap afresh with the next accepted frame (after a node restart, say)."""
@@ -310,7 +312,7 @@ class FeedbackRx:
         self.e2e.reset()
 
 
-class StatusRx:
+class StatusRx(_MessageRx):
     """Firmware-side receive state of one node's status frames, and the last accepted status.
 
     Attributes
@@ -329,21 +331,24 @@ class StatusRx:
     bad_length : int
     """
 
-    __slots__ = (
-        "node", "arbitration_id", "e2e", "state", "fault", "bus_voltage_V", "temperature_degC",
-        "cmd_rejected", "bad_length",
-    )
+    __slots__ = ("state", "fault", "bus_voltage_V", "temperature_degC", "cmd_rejected")
 
     def __init__(self, node: int, max_delta: int = DEFAULT_MAX_DELTA) -> None:
-        self.node = _check_node(node)
-        self.arbitration_id = STATUS_IDS[node]
-        self.e2e = E2ERx(STATUS_DATA_IDS[node], max_delta)
+        super().__init__(node, STATUS_IDS, STATUS_DATA_IDS, max_delta)
         self.state = int(DriverState.BOOT)
         self.fault = int(DriverFault.NONE)
         self.bus_voltage_V = 0.0
         self.temperature_degC = 0.0
         self.cmd_rejected = 0
-        self.bad_length = 0
+
+
+def _checked(data: Buffer, dlc: int, rx: _MessageRx) -> Result:
+    """The checks every received frame passes before its body is read: its length (``BAD_LENGTH``, counted in
+    ``rx.bad_length``), then CRC and alive counter (:func:`~.e2e.check`). ``OK`` means the body may be decoded."""
+    if len(data) != dlc:
+        rx.bad_length += 1
+        return BAD_LENGTH
+    return check(data, dlc, rx.e2e)
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -403,14 +408,10 @@ def unpack_command(data: Buffer, rx: CommandRx) -> Result:
         ``OK`` (``rx.duties`` and ``rx.mode`` written), ``BAD_LENGTH``, ``BAD_CRC`` or ``BAD_COUNTER``
         (nothing written).
     """
-    if len(data) != CMD_DLC:
-        rx.bad_length += 1
-        return BAD_LENGTH
-    result = check(data, CMD_DLC, rx.e2e)
-    if result is not OK:
-        return result
-    command_body(data, rx)
-    return OK
+    result = _checked(data, CMD_DLC, rx)
+    if result is OK:
+        command_body(data, rx)
+    return result
 
 
 def command_body(data: Buffer, rx: CommandRx) -> None:
@@ -470,14 +471,10 @@ def unpack_feedback(data: Buffer, rx: FeedbackRx) -> Result:
         ``OK`` (``rx.counts_u32`` for the node's wheels and ``rx.flags`` written), ``BAD_LENGTH``, ``BAD_CRC``
         or ``BAD_COUNTER`` (nothing written).
     """
-    if len(data) != FEEDBACK_DLC:
-        rx.bad_length += 1
-        return BAD_LENGTH
-    result = check(data, FEEDBACK_DLC, rx.e2e)
-    if result is not OK:
-        return result
-    feedback_body(data, rx)
-    return OK
+    result = _checked(data, FEEDBACK_DLC, rx)
+    if result is OK:
+        feedback_body(data, rx)
+    return result
 
 
 def feedback_body(data: Buffer, rx: FeedbackRx) -> None:
@@ -567,14 +564,10 @@ def unpack_status(data: Buffer, rx: StatusRx) -> Result:
     Result
         ``OK`` (the status attributes of ``rx`` written), ``BAD_LENGTH``, ``BAD_CRC`` or ``BAD_COUNTER``.
     """
-    if len(data) != STATUS_DLC:
-        rx.bad_length += 1
-        return BAD_LENGTH
-    result = check(data, STATUS_DLC, rx.e2e)
-    if result is not OK:
-        return result
-    status_body(data, rx)
-    return OK
+    result = _checked(data, STATUS_DLC, rx)
+    if result is OK:
+        status_body(data, rx)
+    return result
 
 
 def status_body(data: Buffer, rx: StatusRx) -> None:
