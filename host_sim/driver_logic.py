@@ -8,6 +8,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
+from ..hal.can.hook import HookedEnd
 from ..hal.can.protocol import DriverFault, DriverState, clear_words, pack_feedback, pack_status
 from .driver_state import BAD_COUNTER as _BAD_COUNTER
 from .driver_state import BOOT as _BOOT
@@ -24,16 +25,12 @@ from .driver_state import DriverNode
 from .driver_world import WorldCoupling
 
 
-class NodeLogic(WorldCoupling):
+class NodeLogic(WorldCoupling, HookedEnd):
     """Each node's state machine and its frames out (see :mod:`.driver_state` for how the jobs stack)."""
 
     # -- sending -----------------------------------------------------------------------------------------------------
-    def _send(self, msg: Any) -> None:
-        hook = self.hook
-        if hook is not None:
-            hook.send(msg, self.clock(), self._put)
-        else:
-            self._put(msg)
+    def _hook_now(self) -> float:
+        return self.clock()
 
     def _put(self, msg: Any) -> None:
         msg.timestamp = time.time()
@@ -44,10 +41,6 @@ class NodeLogic(WorldCoupling):
             self._bus_error(exc)
             return
         self.frames_sent += 1
-
-    def _bus_error(self, exc: BaseException) -> None:
-        name = type(exc).__name__
-        self.bus_errors[name] = self.bus_errors.get(name, 0) + 1
 
     def _send_feedback(self, node: DriverNode) -> None:
         if node.sec is not None and not node.sec.responder.may_send(self.clock()):

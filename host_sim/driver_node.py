@@ -121,6 +121,7 @@ class DriverNodes(Watchdog, SecocResponder):
         self.mode = mode
         self.lockstep = mode == "lockstep"
         self.hook = hook
+        self.recorder = None  # the nodes keep no frame log (HookedEnd records when there is one)
         self.events = events
         self.clock = clock
         self.period_s = float(cfg.loop.period_s)
@@ -198,15 +199,8 @@ class DriverNodes(Watchdog, SecocResponder):
                 time.sleep(min(timeout_s, 1e-3))
             return None
 
-    def handle(self, msg: Any) -> None:
-        """One frame from the bus (through the hook)."""
-        self.frames_received += 1
-        hook = self.hook
-        if hook is not None:
-            msg = hook.rx(msg, self.clock())
-            if msg is None:
-                return
-        self._frame(msg)
+    def _decode(self, msg: Any) -> None:
+        self._frame(msg)  # through the attribute: a study may replace _frame on one instance (attack_matrix)
 
     def _frame(self, msg: Any) -> None:
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
@@ -257,15 +251,10 @@ class DriverNodes(Watchdog, SecocResponder):
         recv = self._recv
         msg = recv(timeout_s)
         while msg is not None:
-            self.handle(msg)
+            self._handle(msg)
             msg = recv(0.0)
         if self.hook is not None:
-            now = self.clock()
-            while True:
-                m = self.hook.rx_pending(now)
-                if m is None:
-                    break
-                self._frame(m)
+            self._hook_pending(self.hook)
         self.service()
 
     def run(self, should_stop: Callable[[], bool], max_wait_s: float = 0.01) -> None:
@@ -280,17 +269,12 @@ class DriverNodes(Watchdog, SecocResponder):
                 wait = max_wait_s
             msg = recv(wait if wait > 0.0 else 0.0)
             while msg is not None:
-                self.handle(msg)
+                self._handle(msg)
                 if not self.lockstep and clock() >= self._next_tick:
                     break  # a tick is due: serve it before the rest of the queue
                 msg = recv(0.0)
             if hook is not None:
-                now = clock()
-                while True:
-                    m = hook.rx_pending(now)
-                    if m is None:
-                        break
-                    self._frame(m)
+                self._hook_pending(hook)
 
     # -- figures -----------------------------------------------------------------------------------------------------
     def stats(self) -> dict[str, Any]:

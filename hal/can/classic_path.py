@@ -20,7 +20,7 @@ from typing import Any, MutableSequence, Sequence
 from ...firmware.localization import PositionFix
 from ...firmware.safety import FaultReason
 from ..base import Lifecycle
-from .hook import FrameHook
+from .hook import HookedEnd
 from .link import BAD_COUNTER as _BAD_COUNTER
 from .link import DISABLE as _DISABLE
 from .link import ENABLE as _ENABLE
@@ -35,7 +35,7 @@ from .protocol import N_NODES, DriverFault, pack_command
 from .protocol.beacon import BEACON_ID
 
 
-class ClassicPath(CanLink):
+class ClassicPath(CanLink, HookedEnd):
     """The cycle and the receive path of :class:`~.backend.CanHal` (see :mod:`.link` for how the jobs stack)."""
 
     # -- the cycle -------------------------------------------------------------------------------------------------
@@ -75,13 +75,6 @@ class ClassicPath(CanLink):
             fresh[n] = False
             self._send(m)
         self.commands_written += 1
-
-    def _send(self, msg: Any) -> None:
-        hook = self.hook
-        if hook is not None:
-            hook.send(msg, time.monotonic(), self._put)
-        else:
-            self._put(msg)
 
     def _put(self, msg: Any) -> None:
         try:
@@ -180,10 +173,6 @@ class ClassicPath(CanLink):
             self.device_fault_text = text
         self.device_fault = True
 
-    def _bus_error(self, exc: BaseException) -> None:
-        name = type(exc).__name__
-        self.bus_errors[name] = self.bus_errors.get(name, 0) + 1
-
     def _read_fix(self, out: PositionFix) -> bool:
         fixes = self.bus_fixes
         return fixes is not None and fixes.pop(out)
@@ -230,26 +219,6 @@ class ClassicPath(CanLink):
         hook = self.hook
         if hook is not None:
             self._hook_pending(hook)
-
-    def _hook_pending(self, hook: FrameHook) -> None:
-        now = time.monotonic()
-        while True:
-            m = hook.rx_pending(now)
-            if m is None:
-                break
-            self._decode(m)
-
-    def _handle(self, msg: Any) -> None:
-        self.frames_received += 1
-        rec = self.recorder
-        if rec is not None:
-            rec.record(msg, True)
-        hook = self.hook
-        if hook is not None:
-            msg = hook.rx(msg, time.monotonic())
-            if msg is None:
-                return
-        self._decode(msg)
 
     def _decode(self, msg: Any) -> None:
         rx = self.rx

@@ -2,12 +2,18 @@
 sides (the ``can`` backend and the simulated driver nodes, ``host_sim/driver_node.py``). Every frame received
 passes ``hook.rx`` before it is decoded, every frame sent passes ``hook.tx`` before it reaches the bus, and the
 hook may release frames later (``rx_pending``, ``tx_pending``). The default is no hook at all, a plain call path;
-the injectors themselves live in ``host_sim/fault_injection.py``.
+the injectors themselves live in ``host_sim/fault_injection.py``. :class:`HookedEnd` is what both ends do
+around the hook, once.
 """
 
 from __future__ import annotations
 
-from typing import Any, Callable
+import abc
+import time
+from typing import TYPE_CHECKING, Any, Callable
+
+if TYPE_CHECKING:
+    from .recorder import FrameRecorder
 
 
 class FrameHook:
@@ -46,3 +52,64 @@ class FrameHook:
             if extra is None:
                 break
             put(extra)
+
+
+class HookedEnd(abc.ABC):
+    """What both ends of the link do around the hook: the ``can`` backend (``hal/can/classic_path.py``) and the
+    simulated driver nodes (``host_sim/driver_logic.py``, ``driver_node.py``).
+
+    Every frame sent goes through the hook when there is one, then to ``_put`` (each end puts a frame on its bus
+    its own way); every frame received is counted, recorded when there is a recorder, passed through the hook and
+    given to ``_decode``; the bus layer's exceptions are counted by type. The hook sees ``_hook_now()``: the
+    monotonic clock unless an end has a clock of its own. Nothing here allocates.
+    """
+
+    hook: FrameHook | None
+    recorder: FrameRecorder | None
+    frames_received: int
+    bus_errors: dict[str, int]  # exceptions from the bus layer, by type: counted, never fatal
+
+    @abc.abstractmethod
+    def _put(self, msg: Any) -> None:
+        """Put one frame on the bus, counting a failure (never raising)."""
+
+    @abc.abstractmethod
+    def _decode(self, msg: Any) -> None:
+        """Decode one frame received (after the hook)."""
+
+    def _hook_now(self) -> float:
+        """[s] The time the hook is given."""
+        return time.monotonic()
+
+    def _send(self, msg: Any) -> None:
+        hook = self.hook
+        if hook is not None:
+            hook.send(msg, self._hook_now(), self._put)
+        else:
+            self._put(msg)
+
+    def _handle(self, msg: Any) -> None:
+        """One frame from the bus."""
+        self.frames_received += 1
+        rec = self.recorder
+        if rec is not None:
+            rec.record(msg, True)
+        hook = self.hook
+        if hook is not None:
+            msg = hook.rx(msg, self._hook_now())
+            if msg is None:
+                return
+        self._decode(msg)
+
+    def _hook_pending(self, hook: FrameHook) -> None:
+        """Decode every frame the hook releases now (delayed, duplicated, replayed ...)."""
+        now = self._hook_now()
+        while True:
+            m = hook.rx_pending(now)
+            if m is None:
+                break
+            self._decode(m)
+
+    def _bus_error(self, exc: BaseException) -> None:
+        name = type(exc).__name__
+        self.bus_errors[name] = self.bus_errors.get(name, 0) + 1
