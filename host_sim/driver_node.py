@@ -67,7 +67,7 @@ from typing import Any, Callable
 
 from ..firmware.config import Config
 from ..firmware.safety import periods_in
-from ..hal.can.hook import FrameHook
+from ..hal.can.hook import FrameHook, HookedEnd
 from ..hal.can.protocol import N_NODES, STATUS_PERIOD_S, DriverFault, DriverState, Result
 from .driver_responder import SecocResponder
 from .driver_state import BAD_COUNTER as _BAD_COUNTER
@@ -198,6 +198,9 @@ class DriverNodes(Watchdog, SecocResponder):
             if timeout_s > 0.0:
                 time.sleep(min(timeout_s, 1e-3))
             return None
+
+    #: One frame from the bus, from outside (a test or a study feeding frames): counted, through the hook, decoded.
+    handle = HookedEnd._handle
 
     def _decode(self, msg: Any) -> None:
         self._frame(msg)  # through the attribute: a study may replace _frame on one instance (attack_matrix)
