@@ -37,3 +37,4 @@ nav:
   - The target's cycle budget: target-budget.md
   - Figures that stay true: figures.md
   - Tests and the quick subset: testing.md
+  - "Duplicate code: what stays and why": duplicates.md
