@@ -8,10 +8,10 @@ Usage (from the repository root; ``run.sh`` sets up ./.venv first)::
     python tools/mutation/run.py --report [SESSION ...]             # re-read the databases
     python tools/mutation/run.py --sample 50 [--seed 25] [SESSION ...]   # a seeded random 50 of each session's
 
-``--sample N`` runs, of each fresh session, N mutants drawn at random (seeded, so the same N every time); the
-others are recorded as not sampled (``SKIPPED``, output ``not sampled``) and counted apart. The killed share of a
-sample estimates the module's; the summary says it is a sample. A later ``--resume`` does not run the others:
-start the session again without ``--sample`` for the whole set.
+``--sample N`` runs, of each fresh session, N mutants drawn at random (seeded: the same N of the same code every
+time); the others are recorded as not sampled (``SKIPPED``, output ``not sampled``) and counted apart. The killed
+share of a sample estimates the module's; the summary says it is a sample. A later ``--resume`` does not run the
+others: start the session again without ``--sample`` for the whole set.
 
 A session is one ``tools/mutation/<name>.toml``: a cosmic-ray configuration that mutates one module and runs
 that module's own tests, with the Hypothesis profile ``mutation`` (tests/conftest.py). Without names, every
@@ -200,13 +200,17 @@ NOT_SAMPLED = "not sampled"  # the output of a mutant that --sample left out
 
 def sample(db: Path, cfg: dict[str, Any], n: int, seed: int) -> int:
     """Keep ``n`` of the session's pending mutants, drawn at random with ``seed``; record the rest as not sampled.
-    Returns how many were left out."""
+    Returns how many were left out.
+
+    The draw is from the mutants in the order of (operator, occurrence), not of their job ids: ``cosmic-ray init``
+    gives each job a random id (uuid4), so an order by id would draw other mutants from every new database, seed
+    or no seed. In this order the same seed draws the same mutants of the same code."""
     skip = excluded(cfg)
     con = sqlite3.connect(db)
     try:
         rows = con.execute(
             "SELECT m.job_id, m.operator_name FROM mutation_specs m LEFT JOIN work_results r ON r.job_id = m.job_id "
-            "WHERE r.job_id IS NULL ORDER BY m.job_id").fetchall()
+            "WHERE r.job_id IS NULL ORDER BY m.operator_name, m.occurrence, m.start_pos_row, m.job_id").fetchall()
         ids = [job for job, op in rows if skip is None or not skip.match(op)]
         keep = set(random.Random(seed).sample(ids, min(n, len(ids))))
         out = [job for job in ids if job not in keep]
