@@ -72,3 +72,21 @@ def test_a_healthy_filter_leaves_the_reference_at_full_speed():
     assert not (tel[:, COL["loc_flags"]].astype(int) & LOC_SLOW).any()
     assert set(rates) == {1.0}
     assert loop.ref_lag_s == 0.0
+
+
+# Mutants no test can kill (cosmic-ray, tools/mutation/localization.toml; tests/mutants.py).
+_M3_UNREAD = ("M[3] is written and never read: _invert_S reads M[0], M[1] and M[4] of its scratch and _joseph, the "
+              "list's only other user, writes each entry before it reads it (the mutant's M[4] is overwritten on the "
+              "next line). Measured: with M[3] = nan there, two 4 s EKF runs (lateral and circle, seed 1) gave "
+              "bit-identical telemetry and covariance, and tests/firmware/test_localization.py passed")
+EQUIVALENT_MUTANTS = [
+    ("M[3] = M[1]", "M[ 4] = M[1]", _M3_UNREAD),
+    ("M[3] = M[1]", "M[3] = M[ 0]", _M3_UNREAD),
+    ("M[3] = M[1]", "M[3] = M[ 2]", _M3_UNREAD),
+]
+
+
+def test_equivalent_mutants_name_lines_of_localization() -> None:
+    from mutants import check_equivalents
+
+    check_equivalents("firmware/localization.py", EQUIVALENT_MUTANTS)

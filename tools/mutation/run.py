@@ -222,6 +222,80 @@ def sample(db: Path, cfg: dict[str, Any], n: int, seed: int) -> int:
     return len(out)
 
 
+def _positions(source: str, operator: Any) -> list[int]:
+    """The source row of each occurrence of ``operator`` in ``source``, in cosmic-ray's occurrence order."""
+    # cosmic-ray (untyped) only where it runs: --report needs no import of it
+    from cosmic_ray.ast import Visitor, get_ast  # type: ignore[import-untyped]
+
+    rows: list[int] = []
+
+    class Positions(Visitor):  # type: ignore[misc]  # cosmic-ray is untyped
+        def visit(self, node: Any) -> Any:
+            rows.extend(start[0] for start, _ in operator.mutation_positions(node))
+            return node
+
+    Positions().walk(get_ast(source))
+    return rows
+
+
+def _mutant_key(source: str, operator: Any, occurrence: int) -> tuple[str, str] | None:
+    """:meth:`Survivor.key` of the mutant ``occurrence`` of ``operator`` in ``source`` (None: no such mutant)."""
+    import difflib
+
+    from cosmic_ray.mutating import mutate_code  # type: ignore[import-untyped]
+
+    mutated = mutate_code(source, operator, occurrence)
+    if mutated is None:
+        return None
+    diff = "\n".join(difflib.unified_diff(source.split("\n"), mutated.split("\n"), "a", "b", lineterm=""))
+    return Survivor("", occurrence, 0, diff).key()
+
+
+def remap_survivors(db: Path, module: Path) -> list[str]:
+    """Point each survivor of ``db`` at the occurrence that makes the same mutant of ``module`` as it is now.
+
+    cosmic-ray applies a mutant by its operator's occurrence number in the module, so after an edit of the
+    module (a line added or removed above it) the same number mutates another place, and a re-run would test
+    another mutant under the old one's name. Each survivor's diff gives its line as written and as mutated; when
+    its occurrence no longer makes that change, the occurrence of the same operator that does (the one nearest its
+    old row) takes its place in ``mutation_specs``. A survivor whose line is gone is left as it was (survived) and
+    reported. Returns one line per survivor moved or gone."""
+    import cosmic_ray.plugins  # type: ignore[import-untyped]
+
+    source = module.read_text(encoding="utf-8")
+    src_rows = ["".join(x.split()) for x in source.split("\n")]
+    con = sqlite3.connect(db)
+    notes: list[str] = []
+    try:
+        rows = con.execute(
+            "SELECT m.job_id, m.operator_name, m.operator_args, m.occurrence, m.start_pos_row, r.diff "
+            "FROM mutation_specs m JOIN work_results r ON r.job_id = m.job_id "
+            "WHERE lower(r.test_outcome) = 'survived'").fetchall()
+        for job, op, op_args, occ, row, diff in rows:
+            want = Survivor(op, occ, row, diff or "").key()
+            args = json.loads(op_args or "{}")
+            args = json.loads(args) if isinstance(args, str) else args  # stored as a JSON string of JSON
+            operator = cosmic_ray.plugins.get_operator(op)(**args)
+            if _mutant_key(source, operator, occ) == want:
+                continue
+            where = _positions(source, operator)
+            cands = sorted((abs(r - row), o, r) for o, r in enumerate(where) if src_rows[r - 1] in want[0])
+            hit = next(((o, r) for _, o, r in cands if _mutant_key(source, operator, o) == want), None)
+            if hit is None:
+                notes.append(f"{module.name}: {op} #{occ} (line {row}) `{want[0]}`: no such mutant now; left as it was")
+                con.execute("UPDATE work_results SET output = 'gone: the line is no longer in the module' "
+                            "WHERE job_id = ?", (job,))
+                continue
+            with con:
+                con.execute("UPDATE mutation_specs SET occurrence = ?, start_pos_row = ? WHERE job_id = ?",
+                            (hit[0], hit[1], job))
+            notes.append(f"{module.name}: {op} #{occ} (line {row}) is #{hit[0]} (line {hit[1]}) now")
+        con.commit()
+    finally:
+        con.close()
+    return notes
+
+
 def reset_survivors(db: Path) -> int:
     """Make the surviving mutants of a session pending again; return how many.
 
@@ -232,7 +306,8 @@ def reset_survivors(db: Path) -> int:
     con = sqlite3.connect(db)
     try:
         with con:
-            n = con.execute("DELETE FROM work_results WHERE lower(test_outcome) = 'survived'").rowcount
+            n = con.execute("DELETE FROM work_results WHERE lower(test_outcome) = 'survived' "
+                            "AND (output IS NULL OR output NOT LIKE 'gone:%')").rowcount
     finally:
         con.close()
     return n
@@ -274,6 +349,8 @@ def prepare(cfg_path: Path, out: Path, scratch: Path, mode: str, env: dict[str, 
             sample(db, cfg, n_sample, seed)
     elif mode == "survivors":
         (out / f"{name}.wall_s").unlink(missing_ok=True)  # the figure is then this re-run's own time
+        for note in remap_survivors(db, ROOT / module):
+            print(f"mutation: {name}: {note}", flush=True)
         reset_survivors(db)
     return tally(name, cfg, db).pending
 

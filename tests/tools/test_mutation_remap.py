@@ -1,0 +1,121 @@
+"""tools/mutation/run.py after the mutated module changed: --rerun-survivors points each survivor at the occurrence
+that makes the same mutant of the module as it is now (cosmic-ray applies a mutant by occurrence number, so a line
+added above would otherwise re-run another mutant under the old one's name), and leaves one whose line is gone as
+it was; and --sample draws the same mutants of the same code from a new database, whose job ids are random."""
+
+from __future__ import annotations
+
+import difflib
+import importlib.util
+import random
+import sqlite3
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("toml", reason="tools/mutation/run.py reads its sessions with toml (mwomr[mutation])")
+pytest.importorskip("cosmic_ray", reason="the remap applies mutants with cosmic-ray (mwomr[mutation])")
+
+from cosmic_ray.mutating import mutate_code
+from cosmic_ray.plugins import get_operator
+
+ROOT = Path(__file__).resolve().parents[2]
+_spec = importlib.util.spec_from_file_location("_mutation_run_remap", ROOT / "tools" / "mutation" / "run.py")
+assert _spec is not None and _spec.loader is not None
+run = importlib.util.module_from_spec(_spec)
+sys.modules[_spec.name] = run  # its dataclasses look their module up there
+_spec.loader.exec_module(run)
+
+OP = "core/ReplaceBinaryOperator_Add_Mul"
+BEFORE = "def f(a, b):\n    x = a + 1\n    y = b + 2\n    return x + y\n"
+
+
+def _diff(src: str, occurrence: int) -> str:
+    mutated = mutate_code(src, get_operator(OP)(), occurrence)
+    assert mutated is not None
+    return "\n".join(difflib.unified_diff(src.split("\n"), mutated.split("\n"), "a", "b", lineterm=""))
+
+
+def _db(path: Path, src: str, survivors: list[int], killed: list[int]) -> Path:
+    """A session database as cosmic-ray leaves it (the columns run.py reads), the mutants of ``src``."""
+    con = sqlite3.connect(path)
+    with con:
+        con.execute("CREATE TABLE mutation_specs (module_path, operator_name, operator_args, occurrence, "
+                    "start_pos_row, job_id PRIMARY KEY)")
+        con.execute("CREATE TABLE work_results (worker_outcome, output, test_outcome, diff, job_id PRIMARY KEY)")
+        for occ in survivors + killed:
+            con.execute("INSERT INTO mutation_specs VALUES ('m.py', ?, '\"{}\"', ?, ?, ?)",
+                        (OP, occ, 2 + occ, f"job{occ}"))
+            outcome = "SURVIVED" if occ in survivors else "KILLED"
+            con.execute("INSERT INTO work_results VALUES ('NORMAL', '', ?, ?, ?)",
+                        (outcome, _diff(src, occ), f"job{occ}"))
+    con.close()
+    return path
+
+
+def _specs(db: Path) -> dict[str, tuple[int, int]]:
+    con = sqlite3.connect(db)
+    try:
+        return {j: (o, r) for j, o, r in con.execute("SELECT job_id, occurrence, start_pos_row FROM mutation_specs")}
+    finally:
+        con.close()
+
+
+def test_a_survivor_follows_its_line_when_a_line_is_added_above(tmp_path):
+    """`y = b + 2` is occurrence 1; a new first line with a + makes it 2. The survivor moves to 2, so that the
+    re-run mutates the same line the same way; the untouched killed one keeps its number."""
+    db = _db(tmp_path / "s.sqlite", BEFORE, survivors=[1], killed=[0])
+    want = run.Survivor(OP, 1, 3, _diff(BEFORE, 1)).key()
+    after = "Z = 1 + 1\n" + BEFORE
+    (tmp_path / "m.py").write_text(after)
+    notes = run.remap_survivors(db, tmp_path / "m.py")
+    assert len(notes) == 1 and "#1 (line 3) is #2 (line 4) now" in notes[0]
+    assert _specs(db) == {"job1": (2, 4), "job0": (0, 2)}
+    assert run._mutant_key(after, get_operator(OP)(), 2) == want
+    assert run._mutant_key(after, get_operator(OP)(), 1) != want  # the old number would mutate another line
+    assert run.reset_survivors(db) == 1
+
+
+def test_an_unchanged_module_moves_nothing(tmp_path):
+    db = _db(tmp_path / "s.sqlite", BEFORE, survivors=[0, 2], killed=[1])
+    (tmp_path / "m.py").write_text(BEFORE)
+    assert run.remap_survivors(db, tmp_path / "m.py") == []
+    assert _specs(db) == {"job0": (0, 2), "job1": (1, 3), "job2": (2, 4)}
+
+
+def test_a_survivor_whose_line_is_gone_is_left_survived_and_named(tmp_path):
+    db = _db(tmp_path / "s.sqlite", BEFORE, survivors=[1], killed=[])
+    (tmp_path / "m.py").write_text(BEFORE.replace("    y = b + 2\n", "    y = b * 2\n"))
+    notes = run.remap_survivors(db, tmp_path / "m.py")
+    assert len(notes) == 1 and "no such mutant now" in notes[0]
+    assert run.reset_survivors(db) == 0  # not made pending: it would run another mutant
+    t = run.tally("s", {"module-path": "m.py"}, db)
+    assert t.survived == 1 and t.pending == 0
+
+
+def test_the_draw_does_not_depend_on_the_random_job_ids(tmp_path):
+    """Two databases of the same mutants, their job ids shuffled as cosmic-ray's uuid4 ids are: the same seed keeps
+    the same (operator, occurrence) pairs; another seed keeps others."""
+    def draw(name: str, ids: list[str], seed: int) -> set[tuple[str, int]]:
+        db = tmp_path / name
+        con = sqlite3.connect(db)
+        with con:
+            con.execute("CREATE TABLE mutation_specs (operator_name, occurrence, start_pos_row, job_id PRIMARY KEY)")
+            con.execute("CREATE TABLE work_results (worker_outcome, output, test_outcome, diff, job_id PRIMARY KEY)")
+            for i, job in enumerate(ids):
+                con.execute("INSERT INTO mutation_specs VALUES (?, ?, ?, ?)", (f"core/Op{i % 3}", i // 3, i, job))
+        con.close()
+        run.sample(db, {"module-path": "m.py"}, 20, seed)
+        con = sqlite3.connect(db)
+        try:
+            return set(con.execute("SELECT m.operator_name, m.occurrence FROM mutation_specs m LEFT JOIN "
+                                   "work_results r ON r.job_id = m.job_id WHERE r.job_id IS NULL").fetchall())
+        finally:
+            con.close()
+
+    ids = [f"{random.Random(k).getrandbits(128):032x}" for k in range(120)]
+    shuffled = [f"{random.Random(1000 + k).getrandbits(128):032x}" for k in range(120)]
+    a, b = draw("a.sqlite", ids, 26), draw("b.sqlite", shuffled, 26)
+    assert len(a) == 20 and a == b
+    assert draw("c.sqlite", ids, 25) != a
