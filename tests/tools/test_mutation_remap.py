@@ -119,3 +119,17 @@ def test_the_draw_does_not_depend_on_the_random_job_ids(tmp_path):
     a, b = draw("a.sqlite", ids, 26), draw("b.sqlite", shuffled, 26)
     assert len(a) == 20 and a == b
     assert draw("c.sqlite", ids, 25) != a
+
+
+def test_the_timeout_is_raised_to_three_times_the_unmutated_tests_time_and_never_lowered(tmp_path):
+    """A timeout counts as a kill: on a loaded machine where the unmutated tests take longer than the configured
+    timeout, every mutant would be killed. The session's copy of the configuration gets 3 x the measured time."""
+    import toml
+
+    src = ROOT / "tools" / "mutation" / "localization.toml"
+    configured = toml.load(src)["cosmic-ray"]["timeout"]
+    assert run.write_session_config(src, tmp_path / "a.toml", 300.0) == 900.0
+    got = toml.load(tmp_path / "a.toml")["cosmic-ray"]
+    assert got["timeout"] == 900.0 and got["test-command"] == toml.load(src)["cosmic-ray"]["test-command"]
+    assert run.write_session_config(src, tmp_path / "b.toml", 1.0) == configured
+    assert toml.load(tmp_path / "b.toml")["cosmic-ray"]["filters"] == toml.load(src)["cosmic-ray"]["filters"]

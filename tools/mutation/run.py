@@ -15,8 +15,9 @@ others: start the session again without ``--sample`` for the whole set.
 
 A session is one ``tools/mutation/<name>.toml``: a cosmic-ray configuration that mutates one module and runs
 that module's own tests, with the Hypothesis profile ``mutation`` (tests/conftest.py). Without names, every
-session runs, the biggest first. Survivors that a test module argues equivalent (``EQUIVALENT_MUTANTS``, see
-tests/mutants.py) are counted apart.
+session runs, in name order. Each mutant's timeout (a timeout counts as a kill) is the session's, or three times
+the unmutated tests' time measured just before, when that is longer (:func:`write_session_config`). Survivors that
+a test module argues equivalent (``EQUIVALENT_MUTANTS``, see tests/mutants.py) are counted apart.
 
 Why copies: cosmic-ray writes each mutant into the module file on disk and puts the original back afterwards.
 Two sessions must not share a tree, and a run that is killed must not leave a mutant in the work tree. Each
@@ -334,9 +335,12 @@ def prepare(cfg_path: Path, out: Path, scratch: Path, mode: str, env: dict[str, 
     )
     if probe.returncode != 0 or not Path(probe.stdout.strip()).resolve().is_relative_to(work.resolve()):
         raise RuntimeError(f"{name}: the copy does not import its own module: {probe.stdout}{probe.stderr}")
+    t0 = time.monotonic()
     base = subprocess.run(shlex.split(cfg["test-command"]), cwd=work, env=env, capture_output=True, text=True)
+    base_s = time.monotonic() - t0
     if base.returncode != 0:
         raise RuntimeError(f"{name}: the unmutated tests fail in the copy:\n{base.stdout[-3000:]}")
+    write_session_config(cfg_path, scratch / name / "session.toml", base_s)
     if mode == "fresh":
         (out / f"{name}.wall_s").unlink(missing_ok=True)
         (out / f"{name}.log").unlink(missing_ok=True)
@@ -355,6 +359,24 @@ def prepare(cfg_path: Path, out: Path, scratch: Path, mode: str, env: dict[str, 
     return tally(name, cfg, db).pending
 
 
+TIMEOUT_FACTOR = 3.0  # a mutant's tests may run this many times the unmutated tests' time before it is a timeout
+
+
+def write_session_config(cfg_path: Path, dst: Path, base_s: float) -> float:
+    """Write the session's configuration for ``cosmic-ray exec`` to ``dst``, its per-mutant timeout raised to
+    :data:`TIMEOUT_FACTOR` times ``base_s`` (the unmutated tests' time, measured just before) when that is longer
+    than the configured one; return the timeout [s].
+
+    A timeout counts as a kill. On a loaded machine the unmutated tests alone can outlast the configured timeout
+    (localization's took 300 s at a load average of 9 against its 60 s), and then every mutant, the survivors
+    too, would be counted as killed."""
+    full = toml.load(cfg_path)
+    cr = full["cosmic-ray"]
+    cr["timeout"] = max(float(cr["timeout"]), round(TIMEOUT_FACTOR * base_s, 1))
+    dst.write_text(toml.dumps(full))
+    return float(cr["timeout"])
+
+
 def execute(cfg_path: Path, out: Path, scratch: Path, env: dict[str, str]) -> Tally:
     """Run one prepared session's pending mutants in its copy; return its figures (wall time included)."""
     name = cfg_path.stem
@@ -362,8 +384,8 @@ def execute(cfg_path: Path, out: Path, scratch: Path, env: dict[str, str]) -> Ta
     db = (out / f"{name}.sqlite").resolve()
     t0 = time.monotonic()
     with (out / f"{name}.log").open("a") as log:
-        subprocess.run(["cosmic-ray", "exec", str(cfg_path), str(db)], cwd=scratch / name / "mwomr", env=env,
-                       check=True, stdout=log, stderr=subprocess.STDOUT)
+        subprocess.run(["cosmic-ray", "exec", str(scratch / name / "session.toml"), str(db)],
+                       cwd=scratch / name / "mwomr", env=env, check=True, stdout=log, stderr=subprocess.STDOUT)
     t = tally(name, cfg, db, equivalents(cfg))
     t.wall_s = time.monotonic() - t0 + previous_wall(out, name)
     (out / f"{name}.wall_s").write_text(f"{t.wall_s:.1f}\n")
@@ -407,6 +429,29 @@ def render(tallies: list[Tally]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def loadavg() -> str:
+    """The 1, 5 and 15 min load averages, from /proc/loadavg ("?" where there is none)."""
+    try:
+        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        return "?"
+
+
+def run_one(cfg_path: Path, out: Path, scratch: Path, mode: str, env: dict[str, str], n_sample: int | None,
+            seed: int) -> Tally:
+    """:func:`prepare` and :func:`execute` one session, with a line of progress before and after."""
+    name = cfg_path.stem
+    n = prepare(cfg_path, out, scratch, mode, env, n_sample, seed)
+    timeout = toml.load(scratch / name / "session.toml")["cosmic-ray"]["timeout"]
+    print(f"mutation: {name}: {n} mutant(s) to run, timeout {timeout} s, {time.strftime('%H:%M:%S', time.gmtime())}"
+          f" UTC, load {loadavg()}", flush=True)
+    t = execute(cfg_path, out, scratch, env)
+    print(f"mutation: {name}: done, {t.killed + t.timeout} of {t.mutants} killed ({t.timeout} by timeout), "
+          f"{t.survived} survived ({t.equivalent} equivalent), {t.wall_s:.0f} s, "
+          f"{time.strftime('%H:%M:%S', time.gmtime())} UTC, load {loadavg()}", flush=True)
+    return t
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("session", nargs="*", help="session names (tools/mutation/<name>.toml); default all")
@@ -448,12 +493,9 @@ def main(argv: list[str] | None = None) -> int:
         with tempfile.TemporaryDirectory(prefix="mwomr-mutation-") as tmp, \
                 ThreadPoolExecutor(max_workers=a.jobs) as pool:
             scratch = Path(tmp)
-            pending = dict(zip(cfgs, pool.map(lambda c: prepare(c, a.out, scratch, mode, env, a.sample, a.seed), cfgs)))
-            print("mutation: pending mutants " + ", ".join(f"{c.stem} {n}" for c, n in pending.items()), flush=True)
-            # Sessions named on the command line run in that order; all of them, the biggest first, so that the
-            # workers finish close together.
-            order = cfgs if a.session else sorted(cfgs, key=lambda c: -pending[c])
-            done = list(pool.map(lambda c: execute(c, a.out, scratch, env), order))
+            # Each session is copied, checked and run in one go, in the order named (all: by name), so that the
+            # first one starts without waiting for the others' checks; progress with the load average.
+            done = list(pool.map(lambda c: run_one(c, a.out, scratch, mode, env, a.sample, a.seed), cfgs))
         by_name = {t.session: t for t in done}
         tallies = [by_name[c.stem] for c in cfgs]
         print(f"mutation: {len(cfgs)} session(s) in {time.monotonic() - t0:.0f} s wall with {a.jobs} job(s)")
