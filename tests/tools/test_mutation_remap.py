@@ -133,3 +133,14 @@ def test_the_timeout_is_raised_to_three_times_the_unmutated_tests_time_and_never
     assert got["timeout"] == 900.0 and got["test-command"] == toml.load(src)["cosmic-ray"]["test-command"]
     assert run.write_session_config(src, tmp_path / "b.toml", 1.0) == configured
     assert toml.load(tmp_path / "b.toml")["cosmic-ray"]["filters"] == toml.load(src)["cosmic-ray"]["filters"]
+
+
+def test_a_gone_survivor_is_counted_apart_from_the_open_ones_in_the_report(tmp_path):
+    db = _db(tmp_path / "s.sqlite", BEFORE, survivors=[1, 2], killed=[0])
+    (tmp_path / "m.py").write_text(BEFORE.replace("    y = b + 2\n", "    y = b * 2\n"))
+    run.remap_survivors(db, tmp_path / "m.py")
+    t = run.tally("s", {"module-path": "m.py"}, db)
+    assert (t.survived, t.gone, t.equivalent) == (2, 1, 0)
+    text = run.render([t])
+    assert "1 of a line no longer in the module, 1 not explained" in text
+    assert text.count("NOT EXPLAINED") == 1 and text.count("gone: the module no longer has this line") == 1

@@ -6,6 +6,7 @@ Usage (from the repository root; ``run.sh`` sets up ./.venv first)::
     python tools/mutation/run.py --resume [SESSION ...]             # finish an interrupted run
     python tools/mutation/run.py --rerun-survivors [SESSION ...]    # after adding tests: only the survivors
     python tools/mutation/run.py --report [SESSION ...]             # re-read the databases
+    python tools/mutation/run.py --combine DIR DIR [SESSION ...]    # killed share per session, both samples
     python tools/mutation/run.py --sample 50 [--seed 25] [SESSION ...]   # a seeded random 50 of each session's
 
 ``--sample N`` runs, of each fresh session, N mutants drawn at random (seeded: the same N of the same code every
@@ -65,6 +66,7 @@ class Survivor:
     line: int
     diff: str
     equivalent: str = ""  # the argument, when the session's tests list the mutant in EQUIVALENT_MUTANTS
+    gone: bool = False  # its line is no longer in the module (remap_survivors): not a mutant of the code as it is
 
     def lines(self) -> tuple[str, str]:
         """The mutated line as written and as the mutant writes it (stripped), from the diff."""
@@ -87,6 +89,7 @@ class Tally:
     killed: int = 0
     survived: int = 0  # all survivors, the equivalent ones included
     equivalent: int = 0  # survivors argued equivalent in the tests' EQUIVALENT_MUTANTS
+    gone: int = 0  # survivors whose line the module no longer has (remap_survivors); not counted as open
     timeout: int = 0
     incompetent: int = 0
     pending: int = 0
@@ -133,7 +136,10 @@ def equivalents(cfg: dict[str, Any]) -> dict[tuple[str, str], str]:
     """(line, mutated line), white space removed -> argument, from the ``EQUIVALENT_MUTANTS`` of the session's
     test modules (``tests/mutants.py`` describes them)."""
     # tests/ for ``mutants``; the root for a test module that imports a sibling as ``tests.<layer>.<module>``.
-    sys.path[:0] = [str(ROOT / "tests"), str(ROOT)]
+    # And each test file's own folder, for one that imports a sibling by its bare name (as pytest's rootdir-less
+    # insertion lets it).
+    extra = [str(ROOT / "tests"), str(ROOT)] + sorted({str(p.parent) for p in test_files(cfg)})
+    sys.path[:0] = extra
     try:
         out: dict[tuple[str, str], str] = {}
         for path in test_files(cfg):
@@ -145,8 +151,8 @@ def equivalents(cfg: dict[str, Any]) -> dict[tuple[str, str], str]:
                 out[("".join(orig.split()), "".join(mutated.split()))] = why
         return out
     finally:
-        sys.path.remove(str(ROOT / "tests"))
-        sys.path.remove(str(ROOT))
+        for x in extra:
+            sys.path.remove(x)
 
 
 def excluded(cfg: dict[str, Any]) -> re.Pattern[str] | None:
@@ -191,12 +197,15 @@ def tally(session: str, cfg: dict[str, Any], db: Path, equiv: dict[tuple[str, st
             t.survived += 1
             sv = Survivor(op.removeprefix("core/"), occ, line, diff or "")
             sv.equivalent = equiv.get(sv.key(), "")
+            sv.gone = not sv.equivalent and (output or "").startswith(GONE)
             t.equivalent += bool(sv.equivalent)
+            t.gone += sv.gone
             t.survivors.append(sv)
     return t
 
 
 NOT_SAMPLED = "not sampled"  # the output of a mutant that --sample left out
+GONE = "gone:"  # how the output of a survivor whose line is no longer in the module starts (remap_survivors)
 
 
 def sample(db: Path, cfg: dict[str, Any], n: int, seed: int) -> int:
@@ -284,8 +293,8 @@ def remap_survivors(db: Path, module: Path) -> list[str]:
             hit = next(((o, r) for _, o, r in cands if _mutant_key(source, operator, o) == want), None)
             if hit is None:
                 notes.append(f"{module.name}: {op} #{occ} (line {row}) `{want[0]}`: no such mutant now; left as it was")
-                con.execute("UPDATE work_results SET output = 'gone: the line is no longer in the module' "
-                            "WHERE job_id = ?", (job,))
+                con.execute("UPDATE work_results SET output = ? WHERE job_id = ?",
+                            (f"{GONE} the line is no longer in the module", job))
                 continue
             with con:
                 con.execute("UPDATE mutation_specs SET occurrence = ?, start_pos_row = ? WHERE job_id = ?",
@@ -308,7 +317,7 @@ def reset_survivors(db: Path) -> int:
     try:
         with con:
             n = con.execute("DELETE FROM work_results WHERE lower(test_outcome) = 'survived' "
-                            "AND (output IS NULL OR output NOT LIKE 'gone:%')").rowcount
+                            "AND (output IS NULL OR output NOT LIKE ?)", (GONE + "%",)).rowcount
     finally:
         con.close()
     return n
@@ -400,7 +409,8 @@ def previous_wall(out: Path, name: str) -> float:
 
 def render(tallies: list[Tally]) -> str:
     """The per-module table, the total and every surviving mutant with its diff and reason, as markdown."""
-    fields = ("mutants", "killed", "timeout", "survived", "equivalent", "incompetent", "pending", "unsampled")
+    fields = ("mutants", "killed", "timeout", "survived", "equivalent", "gone", "incompetent", "pending",
+              "unsampled")
     lines = [
         "| session | module | " + " | ".join(fields) + " | killed % | wall [s] |",
         "| --- | --- | " + " | ".join("---:" for _ in fields) + " | ---: | ---: |",
@@ -414,18 +424,49 @@ def render(tallies: list[Tally]) -> str:
     lines.append("| **total** | | " + " | ".join(str(getattr(tot, f)) for f in fields)
                  + f" | {tot.killed_pct:.1f} | {tot.wall_s:.0f} |")
     lines += ["", "killed % = (killed + timeout) / completed mutants; survived includes the equivalent ones "
-              "(argued in the tests' EQUIVALENT_MUTANTS); unsampled = left out by --sample (a session with any is a "
-              "seeded random sample of its module's mutants, and its killed % an estimate); wall = the session's own "
-              "time, sessions running two at once."]
+              "(argued in the tests' EQUIVALENT_MUTANTS) and the gone ones (of a line the module no longer has); "
+              "unsampled = left out by --sample (a session with any is a seeded random sample of its module's "
+              "mutants, and its killed % an estimate); wall = the session's own time."]
     for t in tallies:
         if t.survivors:
-            n_open = t.survived - t.equivalent
-            lines += ["", f"## Survivors in {t.module} ({t.survived}: {t.equivalent} equivalent, {n_open} not "
+            n_open = t.survived - t.equivalent - t.gone
+            gone = f", {t.gone} of a line no longer in the module" if t.gone else ""
+            lines += ["", f"## Survivors in {t.module} ({t.survived}: {t.equivalent} equivalent{gone}, {n_open} not "
                       "explained)", ""]
-            for sv in sorted(t.survivors, key=lambda sv: (bool(sv.equivalent), sv.line)):
+            for sv in sorted(t.survivors, key=lambda sv: (bool(sv.equivalent), sv.gone, sv.line)):
                 old, new = sv.lines()
-                why = f"equivalent: {sv.equivalent}" if sv.equivalent else "NOT EXPLAINED"
+                why = (f"equivalent: {sv.equivalent}" if sv.equivalent else "gone: the module no longer has this line, "
+                       "so this is no mutant of it as it is" if sv.gone else "NOT EXPLAINED")
                 lines.append(f"- line {sv.line} {sv.operator}: `{old}` -> `{new}`; {why}")
+    return "\n".join(lines) + "\n"
+
+
+def combine(cfgs: list[Path], dirs: list[Path]) -> str:
+    """Per session, the mutants killed of those not argued equivalent in each results folder (each a sample, say)
+    and in all of them together, as a markdown table; ``< 90 %`` marks a share under the goal."""
+    head = " | ".join(d.name for d in dirs)
+    lines = [f"| session | module | {head} | together |", "| --- | --- | " + "---: | " * (len(dirs) + 1)]
+
+    def cell(k: int, n: int) -> str:
+        pct = 100.0 * k / n if n else float("nan")
+        return f"{k} / {n} ({pct:.0f} %{', < 90 %' if pct < 90.0 else ''})"
+
+    for c in cfgs:
+        cfg = toml.load(c)["cosmic-ray"]
+        equiv = equivalents(cfg)
+        cells, tot_k, tot_n = [], 0, 0
+        for d in dirs:
+            db = d / f"{c.stem}.sqlite"
+            if not db.exists():
+                cells.append("-")
+                continue
+            t = tally(c.stem, cfg, db, equiv)
+            k = t.killed + t.timeout
+            n = k + t.survived + t.incompetent - t.equivalent - t.gone
+            cells.append(cell(k, n) + (f", {t.pending} pending" if t.pending else ""))
+            tot_k, tot_n = tot_k + k, tot_n + n
+        if any(x != "-" for x in cells):
+            lines.append(f"| {c.stem} | {cfg['module-path']} | " + " | ".join(cells) + f" | {cell(tot_k, tot_n)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -461,6 +502,9 @@ def main(argv: list[str] | None = None) -> int:
     how.add_argument("--rerun-survivors", action="store_true",
                      help="run only the mutants that survived last time (after adding tests; see reset_survivors)")
     how.add_argument("--report", action="store_true", help="only summarise the existing session databases")
+    how.add_argument("--combine", type=Path, nargs="+", metavar="DIR",
+                     help="only the killed share of the non-equivalent mutants per session in each results folder "
+                     "and together (two samples, say)")
     ap.add_argument("--sample", type=int, default=None, metavar="N",
                     help="fresh sessions only: run a seeded random N of each session's mutants (default: all)")
     ap.add_argument("--seed", type=int, default=25, help="the --sample draw's seed (default 25)")
@@ -473,6 +517,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mutation: --sample {a.sample}: must be at least 1, and only for fresh sessions", file=sys.stderr)
         return 2
     cfgs = sessions(a.session)
+    if a.combine:
+        missing = [str(d) for d in a.combine if not d.is_dir()]
+        if missing:
+            print(f"mutation: --combine: no results folder {', '.join(missing)}", file=sys.stderr)
+            return 2
+        print(combine(cfgs, a.combine), end="")
+        return 0
     a.out.mkdir(parents=True, exist_ok=True)
     if a.report:
         tallies = []
