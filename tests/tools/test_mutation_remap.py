@@ -42,11 +42,11 @@ def _db(path: Path, src: str, survivors: list[int], killed: list[int]) -> Path:
     con = sqlite3.connect(path)
     with con:
         con.execute("CREATE TABLE mutation_specs (module_path, operator_name, operator_args, occurrence, "
-                    "start_pos_row, job_id PRIMARY KEY)")
+                    "start_pos_row, end_pos_row, job_id PRIMARY KEY)")
         con.execute("CREATE TABLE work_results (worker_outcome, output, test_outcome, diff, job_id PRIMARY KEY)")
         for occ in survivors + killed:
-            con.execute("INSERT INTO mutation_specs VALUES ('m.py', ?, '\"{}\"', ?, ?, ?)",
-                        (OP, occ, 2 + occ, f"job{occ}"))
+            con.execute("INSERT INTO mutation_specs VALUES ('m.py', ?, '\"{}\"', ?, ?, ?, ?)",
+                        (OP, occ, 2 + occ, 2 + occ, f"job{occ}"))
             outcome = "SURVIVED" if occ in survivors else "KILLED"
             con.execute("INSERT INTO work_results VALUES ('NORMAL', '', ?, ?, ?)",
                         (outcome, _diff(src, occ), f"job{occ}"))
@@ -55,9 +55,12 @@ def _db(path: Path, src: str, survivors: list[int], killed: list[int]) -> Path:
 
 
 def _specs(db: Path) -> dict[str, tuple[int, int]]:
+    """job -> (occurrence, start row), after checking that each spec ends on its start row (one-line mutants)."""
     con = sqlite3.connect(db)
     try:
-        return {j: (o, r) for j, o, r in con.execute("SELECT job_id, occurrence, start_pos_row FROM mutation_specs")}
+        rows = con.execute("SELECT job_id, occurrence, start_pos_row, end_pos_row FROM mutation_specs").fetchall()
+        assert all(r == e for _, _, r, e in rows)
+        return {j: (o, r) for j, o, r, _ in rows}
     finally:
         con.close()
 

@@ -297,8 +297,9 @@ def remap_survivors(db: Path, module: Path) -> list[str]:
                             (f"{GONE} the line is no longer in the module", job))
                 continue
             with con:
-                con.execute("UPDATE mutation_specs SET occurrence = ?, start_pos_row = ? WHERE job_id = ?",
-                            (hit[0], hit[1], job))
+                # The end row moves with the start (cosmic-ray refuses a spec that ends before it starts).
+                con.execute("UPDATE mutation_specs SET occurrence = ?, start_pos_row = ?, "
+                            "end_pos_row = end_pos_row + ? WHERE job_id = ?", (hit[0], hit[1], hit[1] - row, job))
             notes.append(f"{module.name}: {op} #{occ} (line {row}) is #{hit[0]} (line {hit[1]}) now")
         con.commit()
     finally:
