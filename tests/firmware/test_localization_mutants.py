@@ -50,3 +50,41 @@ def test_a_variance_past_the_cap_on_any_one_axis_is_scaled_back(index):
     loc.predict([0.0] * 4, [0.0] * 4, 0.001)
     assert max(P[0], P[3], P[5]) <= loc_mod._VAR_MAX * (1.0 + 1e-12)
     assert P[index] == pytest.approx(loc_mod._VAR_MAX, rel=1e-6)
+
+
+def test_the_quantile_bisection_stops_at_its_tolerance():
+    """chi2_quantile bisects to a relative width of 1e-13 and stops there: for 2 dof against the closed form
+    x = -2 ln(1 - p), within 1e-12, in far fewer than its 200-step bound of chi2_cdf evaluations."""
+    calls = [0]
+    real = loc_mod.chi2_cdf
+
+    def counting(x: float, dof: int) -> float:
+        calls[0] += 1
+        return real(x, dof)
+
+    for p in (0.5, 0.95, 0.999):
+        calls[0] = 0
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(loc_mod, "chi2_cdf", counting)
+            x = loc_mod.chi2_quantile(p, 2)
+        assert x == pytest.approx(-2.0 * math.log(1.0 - p), rel=1e-12)
+        assert calls[0] < 100, calls[0]
+
+
+def test_a_fresh_status_has_accepted_nothing():
+    st = loc_mod.LocStatus()
+    assert (st.accepted, st.gated, st.refused, st.inputs_rejected) == (0, 0, 0, 0)
+
+
+@pytest.mark.parametrize("bad", [2.0 * loc_mod._VAR_MAX, math.nan, math.inf])
+def test_a_fix_whose_noise_is_beyond_the_guard_or_not_a_number_is_invalid(bad):
+    """Each entry of R is checked against _VAR_MAX: one beyond it, NaN or infinite makes the fix invalid; at the
+    guard itself it is still taken."""
+    loc = Localizer(CFG)
+    for _ in range(50):
+        loc.predict([0.0] * 4, [0.0] * 4, 0.001)
+    R = [1e-4, 0.0, 0.0, 1e-4, 0.0, 1e-4]
+    R[3] = bad
+    assert loc.fix(loc.t_s, 0.0, 0.0, 0.0, R) == loc_mod.FIX_INVALID
+    R[3] = loc_mod._VAR_MAX
+    assert loc.fix(loc.t_s, 0.0, 0.0, 0.0, R) != loc_mod.FIX_INVALID
