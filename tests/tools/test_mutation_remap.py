@@ -147,3 +147,20 @@ def test_a_gone_survivor_is_counted_apart_from_the_open_ones_in_the_report(tmp_p
     text = run.render([t])
     assert "1 of a line no longer in the module, 1 not explained" in text
     assert text.count("NOT EXPLAINED") == 1 and text.count("gone: the module no longer has this line") == 1
+
+
+def test_combine_counts_the_killed_of_the_non_equivalent_per_folder_and_together(tmp_path, capsys):
+    """Two folders (samples) of one session: killed / (completed - equivalent - gone) in each and summed; a folder
+    without the session's database shows '-'; a missing folder is one line and exit 2."""
+    a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
+    for d in (a, b, c):
+        d.mkdir()
+    _db(a / "drivetrain.sqlite", BEFORE, survivors=[1], killed=[0, 2])
+    _db(b / "drivetrain.sqlite", BEFORE, survivors=[], killed=[0, 1, 2])
+    cfgs = run.sessions(["drivetrain"])
+    text = run.combine(cfgs, [a, b, c])
+    assert "| drivetrain | host_sim/drivetrain.py | 2 / 3 (67 %, < 90 %) | 3 / 3 (100 %) | - | 5 / 6 (83 %, < 90 %) |" \
+        in text
+    assert run.main(["--combine", str(tmp_path / "nope")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no results folder" in err

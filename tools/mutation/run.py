@@ -6,7 +6,7 @@ Usage (from the repository root; ``run.sh`` sets up ./.venv first)::
     python tools/mutation/run.py --resume [SESSION ...]             # finish an interrupted run
     python tools/mutation/run.py --rerun-survivors [SESSION ...]    # after adding tests: only the survivors
     python tools/mutation/run.py --report [SESSION ...]             # re-read the databases
-    python tools/mutation/run.py --combine DIR DIR [SESSION ...]    # killed share per session, both samples
+    python tools/mutation/run.py --combine A --combine B [SESSION ...]   # killed share per session, both samples
     python tools/mutation/run.py --sample 50 [--seed 25] [SESSION ...]   # a seeded random 50 of each session's
 
 ``--sample N`` runs, of each fresh session, N mutants drawn at random (seeded: the same N of the same code every
@@ -446,7 +446,8 @@ def combine(cfgs: list[Path], dirs: list[Path]) -> str:
     """Per session, the mutants killed of those not argued equivalent in each results folder (each a sample, say)
     and in all of them together, as a markdown table; ``< 90 %`` marks a share under the goal."""
     head = " | ".join(d.name for d in dirs)
-    lines = [f"| session | module | {head} | together |", "| --- | --- | " + "---: | " * (len(dirs) + 1)]
+    lines = [f"| session | module | {head} | together |", "| --- | --- | " + " | ".join(["---:"] * (len(dirs) + 1))
+             + " |"]
 
     def cell(k: int, n: int) -> str:
         pct = 100.0 * k / n if n else float("nan")
@@ -503,9 +504,9 @@ def main(argv: list[str] | None = None) -> int:
     how.add_argument("--rerun-survivors", action="store_true",
                      help="run only the mutants that survived last time (after adding tests; see reset_survivors)")
     how.add_argument("--report", action="store_true", help="only summarise the existing session databases")
-    how.add_argument("--combine", type=Path, nargs="+", metavar="DIR",
+    how.add_argument("--combine", type=Path, action="append", metavar="DIR",
                      help="only the killed share of the non-equivalent mutants per session in each results folder "
-                     "and together (two samples, say)")
+                     "and together (once per folder: --combine A --combine B; two samples, say)")
     ap.add_argument("--sample", type=int, default=None, metavar="N",
                     help="fresh sessions only: run a seeded random N of each session's mutants (default: all)")
     ap.add_argument("--seed", type=int, default=25, help="the --sample draw's seed (default 25)")
