@@ -88,3 +88,20 @@ def test_a_fix_whose_noise_is_beyond_the_guard_or_not_a_number_is_invalid(bad):
     assert loc.fix(loc.t_s, 0.0, 0.0, 0.0, R) == loc_mod.FIX_INVALID
     R[3] = loc_mod._VAR_MAX
     assert loc.fix(loc.t_s, 0.0, 0.0, 0.0, R) != loc_mod.FIX_INVALID
+
+
+# Mutants no test can kill (cosmic-ray, tools/mutation/localization.toml; tests/mutants.py).
+_A_P_OVERWRITTEN = ("the initial anchor covariance is never read: __init__ calls reset(), which writes all six "
+                    "entries (self._a_P[:] = P) before anything reads them. Measured: with [1.0] * 6 the session's "
+                    "tests passed (40 in 25 s at a load of 1); the first sample had counted it killed by a timeout "
+                    "at a load of 11-23")
+EQUIVALENT_MUTANTS = [
+    ("self._a_P = [0.0] * 6", "self._a_P = [ 1.0] * 6", _A_P_OVERWRITTEN),
+    ("self._a_P = [0.0] * 6", "self._a_P = [ -1.0] * 6", _A_P_OVERWRITTEN),
+]
+
+
+def test_equivalent_mutants_name_lines_of_localization_second_sample() -> None:
+    from mutants import check_equivalents
+
+    check_equivalents("firmware/localization.py", EQUIVALENT_MUTANTS)

@@ -164,3 +164,25 @@ def test_combine_counts_the_killed_of_the_non_equivalent_per_folder_and_together
     assert run.main(["--combine", str(tmp_path / "nope")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "no results folder" in err
+
+
+def test_with_timeouts_the_mutants_killed_by_a_timeout_run_again(tmp_path, capsys):
+    """A timeout counts as a kill, but on a loaded machine the unmutated tests alone can outlast it: with
+    ``--with-timeouts`` those mutants are remapped and made pending like the survivors; without, they stay."""
+    db = _db(tmp_path / "s.sqlite", BEFORE, survivors=[], killed=[0, 1])
+    con = sqlite3.connect(db)
+    with con:
+        con.execute("UPDATE work_results SET output = 'timeout' WHERE job_id = 'job1'")
+    con.close()
+    assert run.tally("s", {"module-path": "m.py"}, db).timeout == 1
+    after = "Z = 1 + 1\n" + BEFORE
+    (tmp_path / "m.py").write_text(after)
+    assert run.remap_survivors(db, tmp_path / "m.py") == []  # a timeout is not a survivor
+    assert run.reset_survivors(db) == 0
+    notes = run.remap_survivors(db, tmp_path / "m.py", timeouts=True)
+    assert len(notes) == 1 and "#1 (line 3) is #2 (line 4) now" in notes[0]
+    assert run.reset_survivors(db, timeouts=True) == 1
+    t = run.tally("s", {"module-path": "m.py"}, db)
+    assert (t.killed, t.timeout, t.pending) == (1, 0, 1)
+    assert run.main(["--with-timeouts"]) == 2
+    assert capsys.readouterr().err.startswith("mutation: --with-timeouts: only with --rerun-survivors")

@@ -5,6 +5,7 @@ Usage (from the repository root; ``run.sh`` sets up ./.venv first)::
     python tools/mutation/run.py [--jobs 2] [--out out/mutation] [SESSION ...]     # fresh sessions
     python tools/mutation/run.py --resume [SESSION ...]             # finish an interrupted run
     python tools/mutation/run.py --rerun-survivors [SESSION ...]    # after adding tests: only the survivors
+    python tools/mutation/run.py --rerun-survivors --with-timeouts  # and the mutants killed by a timeout
     python tools/mutation/run.py --report [SESSION ...]             # re-read the databases
     python tools/mutation/run.py --combine A --combine B [SESSION ...]   # killed share per session, both samples
     python tools/mutation/run.py --sample 50 [--seed 25] [SESSION ...]   # a seeded random 50 of each session's
@@ -261,7 +262,7 @@ def _mutant_key(source: str, operator: Any, occurrence: int) -> tuple[str, str] 
     return Survivor("", occurrence, 0, diff).key()
 
 
-def remap_survivors(db: Path, module: Path) -> list[str]:
+def remap_survivors(db: Path, module: Path, timeouts: bool = False) -> list[str]:
     """Point each survivor of ``db`` at the occurrence that makes the same mutant of ``module`` as it is now.
 
     cosmic-ray applies a mutant by its operator's occurrence number in the module, so after an edit of the
@@ -269,7 +270,8 @@ def remap_survivors(db: Path, module: Path) -> list[str]:
     another mutant under the old one's name. Each survivor's diff gives its line as written and as mutated; when
     its occurrence no longer makes that change, the occurrence of the same operator that does (the one nearest its
     old row) takes its place in ``mutation_specs``. A survivor whose line is gone is left as it was (survived) and
-    reported. Returns one line per survivor moved or gone."""
+    reported. ``timeouts``: the mutants killed by a timeout too (see :func:`reset_survivors`). Returns one line per
+    survivor moved or gone."""
     import cosmic_ray.plugins  # type: ignore[import-untyped]
 
     source = module.read_text(encoding="utf-8")
@@ -280,7 +282,7 @@ def remap_survivors(db: Path, module: Path) -> list[str]:
         rows = con.execute(
             "SELECT m.job_id, m.operator_name, m.operator_args, m.occurrence, m.start_pos_row, r.diff "
             "FROM mutation_specs m JOIN work_results r ON r.job_id = m.job_id "
-            "WHERE lower(r.test_outcome) = 'survived'").fetchall()
+            "WHERE lower(r.test_outcome) = 'survived'" + (" OR r.output = 'timeout'" if timeouts else "")).fetchall()
         for job, op, op_args, occ, row, diff in rows:
             want = Survivor(op, occ, row, diff or "").key()
             args = json.loads(op_args or "{}")
@@ -307,8 +309,9 @@ def remap_survivors(db: Path, module: Path) -> list[str]:
     return notes
 
 
-def reset_survivors(db: Path) -> int:
-    """Make the surviving mutants of a session pending again; return how many.
+def reset_survivors(db: Path, timeouts: bool = False) -> int:
+    """Make the surviving mutants of a session pending again (with ``timeouts``, the ones killed by a timeout too:
+    a run on a loaded machine can time out a mutant that its tests would pass); return how many.
 
     After tests were only added (no production code changed), the mutants killed before are still killed: the
     test that failed for each is still there and, with the derandomised Hypothesis profile, draws the same
@@ -317,8 +320,9 @@ def reset_survivors(db: Path) -> int:
     con = sqlite3.connect(db)
     try:
         with con:
-            n = con.execute("DELETE FROM work_results WHERE lower(test_outcome) = 'survived' "
-                            "AND (output IS NULL OR output NOT LIKE ?)", (GONE + "%",)).rowcount
+            n = con.execute("DELETE FROM work_results WHERE (lower(test_outcome) = 'survived' "
+                            "AND (output IS NULL OR output NOT LIKE ?)) OR (? AND output = 'timeout')",
+                            (GONE + "%", timeouts)).rowcount
     finally:
         con.close()
     return n
@@ -361,11 +365,12 @@ def prepare(cfg_path: Path, out: Path, scratch: Path, mode: str, env: dict[str, 
                            capture_output=True)
         if n_sample is not None:
             sample(db, cfg, n_sample, seed)
-    elif mode == "survivors":
+    elif mode in ("survivors", "survivors+timeouts"):
         (out / f"{name}.wall_s").unlink(missing_ok=True)  # the figure is then this re-run's own time
-        for note in remap_survivors(db, ROOT / module):
+        timeouts = mode == "survivors+timeouts"
+        for note in remap_survivors(db, ROOT / module, timeouts):
             print(f"mutation: {name}: {note}", flush=True)
-        reset_survivors(db)
+        reset_survivors(db, timeouts)
     return tally(name, cfg, db).pending
 
 
@@ -510,6 +515,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sample", type=int, default=None, metavar="N",
                     help="fresh sessions only: run a seeded random N of each session's mutants (default: all)")
     ap.add_argument("--seed", type=int, default=25, help="the --sample draw's seed (default 25)")
+    ap.add_argument("--with-timeouts", action="store_true",
+                    help="with --rerun-survivors: the mutants killed by a timeout run again too")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "mutation", help="results folder")
     a = ap.parse_args(argv)
     if a.jobs < 1:
@@ -517,6 +524,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if a.sample is not None and (a.sample < 1 or a.resume or a.rerun_survivors or a.report):
         print(f"mutation: --sample {a.sample}: must be at least 1, and only for fresh sessions", file=sys.stderr)
+        return 2
+    if a.with_timeouts and not a.rerun_survivors:
+        print("mutation: --with-timeouts: only with --rerun-survivors", file=sys.stderr)
         return 2
     cfgs = sessions(a.session)
     if a.combine:
@@ -537,7 +547,8 @@ def main(argv: list[str] | None = None) -> int:
                 t.wall_s = previous_wall(a.out, c.stem)
                 tallies.append(t)
     else:
-        mode = "resume" if a.resume else "survivors" if a.rerun_survivors else "fresh"
+        mode = ("resume" if a.resume else "survivors+timeouts" if a.with_timeouts else "survivors"
+                if a.rerun_survivors else "fresh")
         env = dict(os.environ)
         # `python` in the test commands is this interpreter (the venv's), whatever PATH says.
         env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
