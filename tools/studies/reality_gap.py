@@ -202,7 +202,8 @@ class Study:
 #: its last value.
 QUICK_DURATION_S = 2.0
 #: --quick's measured wall time.
-QUICK_WALL_NOTE = "8 configurations and 1 identification, 47 s wall (11 s CPU) measured at a load of 21 (2026-12-22)"
+QUICK_WALL_NOTE = ("8 configurations and 1 identification, 61 s wall (11.3 s CPU) under nice -n 10 on 2 shared "
+                   "cores, load average 8.4 before and after (2026-12-22 15:30-15:31 UTC)")
 #: The full study's measured wall time, for --help (the page and the JSON carry the exact figure of the run that
 #: made them).
 FULL_WALL_NOTE = ("the full grid: 25 configurations and 12 identifications, 22.5 min measured at a load of 12-26 "
