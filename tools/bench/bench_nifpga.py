@@ -23,7 +23,6 @@ Needs the ``[myrio]`` extra (``nifpga``) and a C compiler; refuses with one line
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
@@ -31,6 +30,7 @@ from typing import Any, Callable
 
 from ...firmware.config import Config
 from .bench_law import summarise, time_call
+from .output import print_figures
 
 
 def _session(lib: Any, folder: str) -> tuple[Any, Any, Any]:
@@ -191,13 +191,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from ...host_sim.nifpga_c import CompilerNotFound
 
-    try:
-        res = bench_nifpga(load_full_config(None), a.samples, a.batch, a.cycles)
-    except CompilerNotFound as exc:
-        print(f"bench_nifpga: {exc}", file=sys.stderr)
-        return 2
-    print(json.dumps(res, indent=2) if a.json else format_text(res))
-    return 0
+    return print_figures("bench_nifpga", lambda: bench_nifpga(load_full_config(None), a.samples, a.batch, a.cycles),
+                         CompilerNotFound, a.json, format_text)
 
 
 if __name__ == "__main__":

@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import ctypes
 import gc
-import json
 import math
 import os
 import statistics
@@ -42,6 +41,7 @@ from typing import Any, Sequence
 from ...firmware.config import Config
 from ...hal.can.secoc.cmac import BACKENDS, openssl_available
 from ...hal.can.secoc.secured import SecResult, SecuredRx, SecuredTx, layout_by_id
+from .output import print_figures
 
 PERIOD_US = 1000.0  # [us] the loop period at 1 kHz (loop.period_s = 1 ms)
 STATUS_SHARE = 0.1  # status frames per feedback frame (100 Hz against 1 kHz, GenMsgCycleTime 10 ms)
@@ -375,13 +375,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     a = p.parse_args(argv)
     cycles = a.cycles if a.cycles is not None else (2000 if a.quick else 20000)
     growth = a.growth_calls if a.growth_calls is not None else (100_000 if a.quick else 1_000_000)
-    try:
-        res = bench_secoc(cycles, growth, loop=not a.no_loop)
-    except ValueError as exc:
-        print(f"bench_secoc: {exc}", file=sys.stderr)
-        return 2
-    print(json.dumps(res, indent=2) if a.json else format_text(res))
-    return 0
+    return print_figures("bench_secoc", lambda: bench_secoc(cycles, growth, loop=not a.no_loop), ValueError, a.json,
+                         format_text)
 
 
 if __name__ == "__main__":

@@ -178,6 +178,13 @@ def _can_create_in(base: Path) -> bool:
     return True
 
 
+def _out_path(flag: str, path: Path | str, what: str) -> tuple[str, Path]:
+    """The first step of :func:`check_out_dir` and :func:`check_out_file`: ``path`` as checked text (``what``: "a
+    folder", "a file") and as a Path."""
+    text = _path_text(flag, path, what)
+    return text, Path(text)
+
+
 def check_out_dir(flag: str, path: Path | str) -> Path:
     """An output folder, checked before any work: not '', no control characters, not a file or under one, and
     writable (or creatable by this process). Nothing is left behind here (a probe folder is made and removed in
@@ -188,8 +195,7 @@ def check_out_dir(flag: str, path: Path | str) -> Path:
     CliError
         One line naming the flag and what is wrong.
     """
-    text = _path_text(flag, path, "a folder")
-    p = Path(text)
+    text, p = _out_path(flag, path, "a folder")
     if p.exists() and not p.is_dir():
         raise CliError(f"{flag} {text}: is a file, not a folder")
     base = _first_existing(p)
@@ -208,8 +214,7 @@ def check_out_file(flag: str, path: Path | str) -> Path:
     CliError
         One line naming the flag and what is wrong.
     """
-    text = _path_text(flag, path, "a file")
-    p = Path(text)
+    text, p = _out_path(flag, path, "a file")
     if p.is_dir():
         raise CliError(f"{flag} {text}: is a folder; give a file name")
     if p.exists() and not os.access(p, os.W_OK):

@@ -11,10 +11,10 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import time
 from typing import Any, Sequence
 
+from ..errors import refused
 from ..runs.config import load_host_config
 from ..runs.runner import run_case
 from ..runs.world_runs import headline
@@ -113,11 +113,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--time", type=int, default=0, metavar="N",
                     help="instead: time one 15 s Case 2 run (seed 0) N times, wall and CPU")
     a = ap.parse_args(argv)
-    if a.seeds < 1:
-        print(f"--seeds = {a.seeds}: must be at least 1", file=sys.stderr)
-        return 2
-    if a.time < 0:
-        print(f"--time = {a.time}: must be at least 0", file=sys.stderr)
+    if refused("--seeds = ", a.seeds, "must be at least 1", 1) or refused("--time = ", a.time, "must be at least 0", 0):
         return 2
     if a.time:
         cost = run_cost(a.time, a.controller)

@@ -45,6 +45,8 @@ from dataclasses import dataclass
 from types import FrameType
 from typing import TYPE_CHECKING, Any, Callable, Protocol, Sequence
 
+from ..errors import refused
+
 if TYPE_CHECKING:
     from _typeshed import TraceFunction
     from can.typechecking import CanFilter
@@ -236,11 +238,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="also count the byte codes per measured cycle (sys.settrace; slow)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
-    if a.cycles < 1:
-        print(f"can_cycle: --cycles {a.cycles}: must be at least 1", file=sys.stderr)
-        return 2
-    if a.warmup < 0:
-        print(f"can_cycle: --warmup {a.warmup}: must be 0 or more", file=sys.stderr)
+    if (refused("can_cycle: --cycles ", a.cycles, "must be at least 1", 1)
+            or refused("can_cycle: --warmup ", a.warmup, "must be 0 or more", 0)):
         return 2
     if a.timestamps != "auto" and a.driver != "python-can-socketcan":
         print(f"can_cycle: --timestamps {a.timestamps}: only for --driver python-can-socketcan", file=sys.stderr)
