@@ -251,6 +251,14 @@ def path_type(text: str) -> Path:
 # --- flags -----------------------------------------------------------------------------------------------------
 
 
+def add_command(sub: argparse._SubParsersAction[argparse.ArgumentParser], name: str, help: str,
+                description: str) -> argparse.ArgumentParser:
+    """A subcommand's parser, as every command's ``register`` makes it: ``name``, its line in ``mwomr --help``
+    (``help``), and ``description``, the paragraph of ``mwomr NAME --help``, written as a text block: its lines are
+    joined with single spaces (argparse fills the paragraph to the terminal's width either way)."""
+    return sub.add_parser(name, help=help, description=" ".join(description.split()))
+
+
 class DeprecatedAlias(argparse.Action):
     """An old spelling of a flag: sets the same destination (converted as ``convert`` says) and warns on stderr
     once, naming the new spelling."""

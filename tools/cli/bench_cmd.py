@@ -11,7 +11,7 @@ import argparse
 import json
 
 from ..runs.config import load_host_config
-from .args import add_config_args, add_plant_arg, float_range
+from .args import add_command, add_config_args, add_plant_arg, float_range
 
 
 def _rates(text: str) -> list[float]:
@@ -25,16 +25,16 @@ def _rates(text: str) -> list[float]:
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser(
-        "bench", help="benchmark the control law, the firmware cycle and the real-time loop",
-        description="Measure, on this machine, medians and percentiles after warm-up: (a) one law evaluation "
-        "against the naive numpy baseline (a ratio from the same run), (b) one firmware cycle and its parts, "
-        "(c) the real-time loop at each rate and the two sleep strategies side by side, (d) the simulation's "
-        "real-time factor, (e) the host-in-the-loop round trip, (f) each installed world's step cost. The "
-        "real-time sections apply the [realtime.*] settings of the configuration (by default SCHED_FIFO 80, "
-        "mlockall and a cpu_dma_latency request), and say so when they start; each is undone afterwards and "
-        "skipped with the reason where not permitted. A part whose loop ended in FAULT is flagged. Exit status "
-        "0 (a FAULT is reported, not an error: real time on a shared machine may fault), 2 for bad input.")
+    p = add_command(
+        sub, "bench", "benchmark the control law, the firmware cycle and the real-time loop",
+        """Measure, on this machine, medians and percentiles after warm-up: (a) one law evaluation against the naive
+        numpy baseline (a ratio from the same run), (b) one firmware cycle and its parts, (c) the real-time loop at
+        each rate and the two sleep strategies side by side, (d) the simulation's real-time factor, (e) the
+        host-in-the-loop round trip, (f) each installed world's step cost. The real-time sections apply the
+        [realtime.*] settings of the configuration (by default SCHED_FIFO 80, mlockall and a cpu_dma_latency
+        request), and say so when they start; each is undone afterwards and skipped with the reason where not
+        permitted. A part whose loop ended in FAULT is flagged. Exit status 0 (a FAULT is reported, not an error:
+        real time on a shared machine may fault), 2 for bad input.""")
     add_config_args(p)
     add_plant_arg(p)
     p.add_argument("--quick", action="store_true",

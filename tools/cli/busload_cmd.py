@@ -12,19 +12,17 @@ import math
 from typing import Callable, TypeVar
 
 from ..errors import CliError
-from .args import check_in_file
+from .args import add_command, check_in_file
 
 T = TypeVar("T")
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser(
-        "busload",
-        help="worst-case CAN bus load of the motor-driver protocol (from the DBC, with bit stuffing)",
-        description="Worst-case load of the DBC's frames at the loop rate, with bit stuffing at its worst (Davis "
-        "et al. 2007 frame lengths), per frame and in total, against the 60 % budget. Exit status 0 within the "
-        "budget, 1 over it, 2 for a bad flag, value or DBC file.",
-    )
+    p = add_command(
+        sub, "busload", "worst-case CAN bus load of the motor-driver protocol (from the DBC, with bit stuffing)",
+        """Worst-case load of the DBC's frames at the loop rate, with bit stuffing at its worst (Davis et al. 2007
+        frame lengths), per frame and in total, against the 60 % budget. Exit status 0 within the budget, 1 over it,
+        2 for a bad flag, value or DBC file.""")
     # Values are taken as strings and checked in run(), so that a bad one is a one-line CliError.
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument("--rate-hz", metavar="N", default=None,

@@ -17,18 +17,16 @@ from ...hal import BACKENDS, Hal, HalError
 from ..errors import CliError
 from ..runs.config import load_host_config
 from ..runs.preflight import HINTS, MAX_PULSE_DUTY, CheckReport, default_hal, run_check, zero_outputs
-from .args import add_config_args, add_plant_arg, add_seed_arg, check_hal, float_range, int_range
+from .args import add_command, add_config_args, add_plant_arg, add_seed_arg, check_hal, float_range, int_range
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser(
-        "check",
-        help="pre-flight wiring check, wheels off the ground: pulse each motor, compare encoder signs",
-        description="Pulse each motor briefly and report whether its encoder moved, in the direction the "
-        "kinematics expect, and no other, with the fix for each mismatch (inverted, swapped, no motion, "
-        "crosstalk). The wheels must be off the ground. Exit status 0 when every wheel is ok, 1 on any mismatch, "
-        "2 for bad input or a HAL that cannot be opened.",
-    )
+    p = add_command(
+        sub, "check", "pre-flight wiring check, wheels off the ground: pulse each motor, compare encoder signs",
+        """Pulse each motor briefly and report whether its encoder moved, in the direction the kinematics expect,
+        and no other, with the fix for each mismatch (inverted, swapped, no motion, crosstalk). The wheels must be
+        off the ground. Exit status 0 when every wheel is ok, 1 on any mismatch, 2 for bad input or a HAL that
+        cannot be opened.""")
     p.add_argument("--hal", default="nifpga", help=f"HAL backend: {', '.join(BACKENDS)} (default nifpga)")
     add_config_args(p)
     add_plant_arg(p)

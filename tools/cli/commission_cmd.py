@@ -11,7 +11,8 @@ from typing import TYPE_CHECKING, Callable
 
 from ...hal import BACKENDS
 from ..errors import CliError
-from .args import add_config_args, add_plant_arg, add_seed_arg, check_hal, check_out_file, float_range, path_type
+from .args import (add_command, add_config_args, add_plant_arg, add_seed_arg, check_hal, check_out_file, float_range,
+                   path_type)
 
 if TYPE_CHECKING:
     from ...firmware.config import Config
@@ -22,15 +23,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from ..commission.design import DRIVE_MARGIN, ERROR_SCALE_M, FEEDBACK_SHARE, SWITCHING_MARGIN
     from ..commission.steps import ORDER
 
-    p = sub.add_parser(
-        "commission", help="identify the drive, derive its limits, design the gains, verify; write robot.toml",
-        description="Commission a robot before its first path, on any HAL: identify eq. 9 open loop inside the "
-        "travel envelope, derive the drive's limits (top wheel speed, voltage headroom, largest acceleration), "
-        "design the switching gain above the identified d_bar with a stated margin and the bandwidth within the "
-        "voltage budget (NTSM, CSM and ntsm-smooth alike), verify the design in closed loop in the simulated "
-        "world, and write --out robot.toml (configuration overrides for --config) with robot.evidence.json "
-        "beside it. --steps runs some steps alone; the others' values then come from --config "
-        "(docs/commissioning.md).")
+    p = add_command(
+        sub, "commission", "identify the drive, derive its limits, design the gains, verify; write robot.toml",
+        """Commission a robot before its first path, on any HAL: identify eq. 9 open loop inside the travel
+        envelope, derive the drive's limits (top wheel speed, voltage headroom, largest acceleration), design the
+        switching gain above the identified d_bar with a stated margin and the bandwidth within the voltage budget
+        (NTSM, CSM and ntsm-smooth alike), verify the design in closed loop in the simulated world, and write --out
+        robot.toml (configuration overrides for --config) with robot.evidence.json beside it. --steps runs some
+        steps alone; the others' values then come from --config (docs/commissioning.md).""")
     p.add_argument("--hal", default="loopback", help=f"HAL backend: {', '.join(BACKENDS)} (default loopback)")
     add_config_args(p)
     add_plant_arg(p)

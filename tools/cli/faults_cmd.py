@@ -8,22 +8,21 @@ import sys
 from pathlib import Path
 
 from ..runs.config import load_host_config
-from .args import add_config_args, add_plant_arg, add_seed_arg, check_out_dir, path_type
+from .args import add_command, add_config_args, add_plant_arg, add_seed_arg, check_out_dir, path_type
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser(
-        "faults", help="run the fault matrix (Case 2, NTSM and CSM) and write a Markdown + JSON table",
-        description="Inject each fault (frames lost, delayed, reordered, duplicated, corrupted, replayed or "
-        "spoofed on the CAN bus; bus silence; a driver crash; encoder glitches and a stuck encoder; loop overruns) "
-        "at each rate into Case 2 with NTSM and CSM, and write faults.md and faults.json: the steady-state error "
-        "against the fault-free run, the final state (a FAULT is a safe stop and ends the run), frames accepted "
-        "and rejected by reason on both sides, the firmware's response counters and the injected counts. A safe "
-        "stop is an expected outcome here, so the exit status is 0 whatever the rows say, but 1 when a run raised "
-        "or the loop caught an exception (2 for bad input). --secoc runs every bus and crash row on both "
-        "protocols, classic and authenticated CAN FD (keys generated for the matrix in a private temporary "
-        "folder), adds the secured protocol's own faults (a bad MAC, a stale freshness value) and prints the two "
-        "side by side.")
+    p = add_command(
+        sub, "faults", "run the fault matrix (Case 2, NTSM and CSM) and write a Markdown + JSON table",
+        """Inject each fault (frames lost, delayed, reordered, duplicated, corrupted, replayed or spoofed on the CAN
+        bus; bus silence; a driver crash; encoder glitches and a stuck encoder; loop overruns) at each rate into
+        Case 2 with NTSM and CSM, and write faults.md and faults.json: the steady-state error against the fault-free
+        run, the final state (a FAULT is a safe stop and ends the run), frames accepted and rejected by reason on
+        both sides, the firmware's response counters and the injected counts. A safe stop is an expected outcome
+        here, so the exit status is 0 whatever the rows say, but 1 when a run raised or the loop caught an exception
+        (2 for bad input). --secoc runs every bus and crash row on both protocols, classic and authenticated CAN FD
+        (keys generated for the matrix in a private temporary folder), adds the secured protocol's own faults (a bad
+        MAC, a stale freshness value) and prints the two side by side.""")
     add_config_args(p)
     add_plant_arg(p)
     p.add_argument("--out", type=path_type, default=Path("out/faults"), metavar="DIR",

@@ -13,10 +13,10 @@ from ...firmware.references import SCENARIOS
 from ..errors import CliError
 from ..runs.config import load_host_config, require_module
 from ..runs.feasibility import add_infeasible_arg, preflight_for_command
-from .args import (add_bus_args, add_config_args, add_controller_arg, add_duration_arg, add_localization_arg,
-                   add_mcap_arg, add_mode_arg, add_output_args, add_plant_arg, add_seed_arg, check_duration,
-                   check_out_dir, parse_controllers, plot_runs, print_metrics_json, recording_interruptions,
-                   run_guarded, runs_exit, write_mcaps)
+from .args import (add_bus_args, add_command, add_config_args, add_controller_arg, add_duration_arg,
+                   add_localization_arg, add_mcap_arg, add_mode_arg, add_output_args, add_plant_arg, add_seed_arg,
+                   check_duration, check_out_dir, parse_controllers, plot_runs, print_metrics_json,
+                   recording_interruptions, run_guarded, runs_exit, write_mcaps)
 
 if TYPE_CHECKING:
     from ...firmware.config import Config
@@ -24,16 +24,16 @@ if TYPE_CHECKING:
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser(
-        "hil", help="host-in-the-loop: firmware and simulated driver nodes over a CAN bus",
-        description="Run the firmware against the simulated motor-driver nodes over a real CAN bus: it starts "
-        "`mwomr sim-node` as a second process (or uses nodes already on the bus), runs the scenario through the "
-        "CAN HAL, stops both, and writes what `mwomr run` writes plus frames.log (every frame, candump -L format) "
-        "and the bus figures (fresh feedback, round trip). socketcan (vcan0) where the kernel has CAN, "
-        "udp_multicast with hop limit 0 elsewhere. Exit status 0 when every run ended STOPPED, 3 when one ended "
-        "in FAULT (one line naming the reason), 4 when a real-time run ended DEGRADED (fresh feedback in fewer "
-        "than safety.min_fresh_fraction of its cycles; one line giving the share), 2 for bad input, 128+N "
-        "stopped by signal N (SIGINT, SIGTERM, SIGHUP; metrics.json still written).")
+    p = add_command(
+        sub, "hil", "host-in-the-loop: firmware and simulated driver nodes over a CAN bus",
+        """Run the firmware against the simulated motor-driver nodes over a real CAN bus: it starts `mwomr sim-node`
+        as a second process (or uses nodes already on the bus), runs the scenario through the CAN HAL, stops both,
+        and writes what `mwomr run` writes plus frames.log (every frame, candump -L format) and the bus figures
+        (fresh feedback, round trip). socketcan (vcan0) where the kernel has CAN, udp_multicast with hop limit 0
+        elsewhere. Exit status 0 when every run ended STOPPED, 3 when one ended in FAULT (one line naming the
+        reason), 4 when a real-time run ended DEGRADED (fresh feedback in fewer than safety.min_fresh_fraction of
+        its cycles; one line giving the share), 2 for bad input, 128+N stopped by signal N (SIGINT, SIGTERM, SIGHUP;
+        metrics.json still written).""")
     add_mode_arg(p, "the firmware at 1 kHz on the wall clock, the nodes too")
     p.add_argument("--scenario", required=True, choices=SCENARIOS, help="lateral (Case 1) or circle (Case 2)")
     add_controller_arg(p, "ntsm", list(LAWS))

@@ -16,24 +16,22 @@ from ..errors import CliError
 from ..runs.config import load_host_config
 from ..runs.identify import (DEFAULT_DUTY, DEFAULT_HOLD_S, DEFAULT_MAX_TRAVEL_M, MAX_DUTY, IdentifyAborted,
                              identify, make_hal_for)
-from .args import add_config_args, add_plant_arg, add_seed_arg, check_hal, check_out_file, path_type
+from .args import add_command, add_config_args, add_plant_arg, add_seed_arg, check_hal, check_out_file, path_type
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser(
-        "identify",
-        help="excite the wheels open loop and fit eq. 9's J0, b0 and a disturbance bound in volts",
-        description="Play an open-loop excitation (steps forward and back, sideways, turning, diagonals, each "
-        "followed by a pause) through the HAL, record the encoders, and fit eq. 9, J0 theta_ddot + b0 theta_dot "
-        "+ d = v, with v = duty * drive.supply_voltage_V [V]. Prints a TOML fragment of [robot] overrides for "
-        "--config and the fit quality. On the floor the excitation is sized to stay inside the travel envelope "
-        "--max-travel-m (default 0.3 m): a 40 ms probe pulse measures the wheels' acceleration and the doublets' "
-        "pulses are chosen so that their excursion bound is 40 % of the envelope; it stops at once (zero duty) "
-        "in the period the dead-reckoned position leaves the envelope, or a wheel passes the speed limit. "
-        "Measured at the defaults (seeds 0-2): the robot went at most 131 mm from its start on the ideal plant "
-        "and 53 mm on the MuJoCo world (true pose), and ends within a few centimetres of it; the summary prints "
-        "the distance of each run. --lifted: the wheels are off the ground.",
-    )
+    p = add_command(
+        sub, "identify", "excite the wheels open loop and fit eq. 9's J0, b0 and a disturbance bound in volts",
+        """Play an open-loop excitation (steps forward and back, sideways, turning, diagonals, each followed by a
+        pause) through the HAL, record the encoders, and fit eq. 9, J0 theta_ddot + b0 theta_dot + d = v, with v =
+        duty * drive.supply_voltage_V [V]. Prints a TOML fragment of [robot] overrides for --config and the fit
+        quality. On the floor the excitation is sized to stay inside the travel envelope --max-travel-m (default 0.3
+        m): a 40 ms probe pulse measures the wheels' acceleration and the doublets' pulses are chosen so that their
+        excursion bound is 40 % of the envelope; it stops at once (zero duty) in the period the dead-reckoned
+        position leaves the envelope, or a wheel passes the speed limit. Measured at the defaults (seeds 0-2): the
+        robot went at most 131 mm from its start on the ideal plant and 53 mm on the MuJoCo world (true pose), and
+        ends within a few centimetres of it; the summary prints the distance of each run. --lifted: the wheels are
+        off the ground.""")
     p.add_argument("--hal", default="loopback", help=f"HAL backend: {', '.join(BACKENDS)} (default loopback)")
     add_config_args(p)
     add_plant_arg(p)

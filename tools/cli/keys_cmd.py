@@ -19,12 +19,14 @@ import argparse
 from pathlib import Path
 
 from ..errors import CliError
+from .args import add_command
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser("keys", help="generate the bus key file, provision a driver node's keys (can.secoc)",
-                       description="Keys of the authenticated CAN FD protocol (can.secoc = true): one AES-128 key "
-                       "per node and direction. Exit status 0, or 2 with one line.")
+    p = add_command(
+        sub, "keys", "generate the bus key file, provision a driver node's keys (can.secoc)",
+        """Keys of the authenticated CAN FD protocol (can.secoc = true): one AES-128 key per node and direction.
+        Exit status 0, or 2 with one line.""")
     ks = p.add_subparsers(dest="keys_command", required=True, metavar="{generate,provision}")
     g = ks.add_parser("generate", help="a fresh key file (mode 0600)")
     g.add_argument("--out", type=Path, required=True, metavar="FILE", help="where to write the key file")

@@ -6,16 +6,16 @@ import argparse
 import json
 
 from ..runs.config import load_full_config, resolved_config_toml
-from .args import add_config_args
+from .args import add_command, add_config_args
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser(
-        "params", help="list every parameter with unit, default, bounds and description",
-        description="Every parameter of the firmware, the simulator and each HAL backend, declared once in the "
-        "schema files (firmware/params.toml, host_sim/params.toml, hal/params_*.toml): its value (the default, or "
-        "--config's), unit, rule and description. --toml prints the effective configuration as a TOML file that "
-        "--config reads back; --json the declarations.")
+    p = add_command(
+        sub, "params", "list every parameter with unit, default, bounds and description",
+        """Every parameter of the firmware, the simulator and each HAL backend, declared once in the schema files
+        (firmware/params.toml, host_sim/params.toml, hal/params_*.toml): its value (the default, or --config's),
+        unit, rule and description. --toml prints the effective configuration as a TOML file that --config reads
+        back; --json the declarations.""")
     add_config_args(p)
     what = p.add_mutually_exclusive_group()  # one output format: `--toml --json` once printed TOML only, silently
     what.add_argument("--toml", action="store_true", help="print the effective configuration as TOML")

@@ -11,7 +11,8 @@ from pathlib import Path
 from ...firmware.config import ConfigError
 from ..errors import CliError
 from ..runs.config import load_full_config, require_module, require_plant, wire_beacons
-from .args import DeprecatedAlias, add_config_args, add_localization_arg, check_out_dir, int_range, path_type
+from .args import (DeprecatedAlias, add_command, add_config_args, add_localization_arg, check_out_dir, int_range,
+                   path_type)
 
 #: The most seeds the judgement takes (each is four runs per gain column and world).
 MAX_SEED_COUNT = 100
@@ -26,18 +27,17 @@ def _default_jobs() -> int:
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser(
-        "reproduce", help="run the paper's two experiments, NTSM against CSM, and write a report",
-        description="The main job. Run the paper's two cases (Case 1 lateral, Case 2 circle) with NTSM, CSM and "
-        "ntsm-smooth on the ideal plant (the laws' own model) and then in the faithful world (MuJoCo: a rigid "
-        "chassis on Mecanum rollers, DC motors, with J0, b0 and d_bar identified on it first), judge each of the "
-        "paper's claims on --seeds seeds (NTSM and CSM paired on each seed: the median ratio with a bootstrap 95 % "
-        "interval, the share of seeds where it holds, peaks in a declared start-up window, steady errors with their "
-        "drift separated), run the design studies (estimator, saturation, compensation), and write report.md with "
-        "the figures, the verdicts with their confounders, and the reality gap against the paper's hardware. The "
-        "paper's gains are the first column; commissioned gains, from --config robot.toml (written by "
-        "`mwomr commission`) or commissioned here (the default of a full run), a second one in the faithful world; "
-        "--seeds shortens the judgement.")
+    p = add_command(
+        sub, "reproduce", "run the paper's two experiments, NTSM against CSM, and write a report",
+        """The main job. Run the paper's two cases (Case 1 lateral, Case 2 circle) with NTSM, CSM and ntsm-smooth on
+        the ideal plant (the laws' own model) and then in the faithful world (MuJoCo: a rigid chassis on Mecanum
+        rollers, DC motors, with J0, b0 and d_bar identified on it first), judge each of the paper's claims on
+        --seeds seeds (NTSM and CSM paired on each seed: the median ratio with a bootstrap 95 % interval, the share
+        of seeds where it holds, peaks in a declared start-up window, steady errors with their drift separated), run
+        the design studies (estimator, saturation, compensation), and write report.md with the figures, the verdicts
+        with their confounders, and the reality gap against the paper's hardware. The paper's gains are the first
+        column; commissioned gains, from --config robot.toml (written by `mwomr commission`) or commissioned here
+        (the default of a full run), a second one in the faithful world; --seeds shortens the judgement.""")
     add_config_args(p)
     add_localization_arg(p)
     p.add_argument("--out", type=path_type, default=Path("out/report"), metavar="DIR", help="report folder")

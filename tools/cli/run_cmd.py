@@ -13,23 +13,23 @@ from ...hal import BACKENDS
 from ..errors import CliError
 from ..runs.config import load_host_config, require_module
 from ..runs.feasibility import add_infeasible_arg, preflight_for_command
-from .args import (DeprecatedAlias, add_config_args, add_controller_arg, add_duration_arg, add_localization_arg,
-                   add_mcap_arg, add_mode_arg, add_output_args, add_plant_arg, add_seed_arg, check_duration, check_hal,
-                   check_out_dir, parse_controllers, plot_runs, print_metrics_json,
+from .args import (DeprecatedAlias, add_command, add_config_args, add_controller_arg, add_duration_arg,
+                   add_localization_arg, add_mcap_arg, add_mode_arg, add_output_args, add_plant_arg, add_seed_arg,
+                   check_duration, check_hal, check_out_dir, parse_controllers, plot_runs, print_metrics_json,
                    recording_interruptions, run_guarded, runs_exit, write_mcaps)
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser(
-        "run", help="run one scenario in closed loop and write telemetry, plots and metrics",
-        description="Run one of the paper's scenarios (Case 1 lateral, Case 2 circle) in closed loop with one or "
-        "more controllers on the simulated robot, the firmware's own loop on the loopback HAL (or another "
-        "backend), and write per controller telemetry.csv and metrics.json, the figures of the paper's Figs. 4-9 "
-        "(controllers overlaid), and a summary line per controller: the steady-state error against the true pose "
-        "first, the dead-reckoned one beside it. Exit status 0 when every run ended STOPPED, 3 when one ended in "
-        "FAULT (one line naming the reason), 4 when a real-time run ended DEGRADED (fresh feedback in fewer than "
-        "safety.min_fresh_fraction of its cycles), 2 for bad input, 128+N stopped by signal N (SIGINT, SIGTERM, "
-        "SIGHUP; metrics.json still written).")
+    p = add_command(
+        sub, "run", "run one scenario in closed loop and write telemetry, plots and metrics",
+        """Run one of the paper's scenarios (Case 1 lateral, Case 2 circle) in closed loop with one or more
+        controllers on the simulated robot, the firmware's own loop on the loopback HAL (or another backend), and
+        write per controller telemetry.csv and metrics.json, the figures of the paper's Figs. 4-9 (controllers
+        overlaid), and a summary line per controller: the steady-state error against the true pose first, the
+        dead-reckoned one beside it. Exit status 0 when every run ended STOPPED, 3 when one ended in FAULT (one line
+        naming the reason), 4 when a real-time run ended DEGRADED (fresh feedback in fewer than
+        safety.min_fresh_fraction of its cycles), 2 for bad input, 128+N stopped by signal N (SIGINT, SIGTERM,
+        SIGHUP; metrics.json still written).""")
     p.add_argument("--scenario", required=True, choices=SCENARIOS, help="lateral (Case 1) or circle (Case 2)")
     add_controller_arg(p, "ntsm", list(LAWS))
     p.add_argument("--hal", default="loopback", help=f"HAL backend: {', '.join(BACKENDS)} (default loopback)")

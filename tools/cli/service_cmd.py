@@ -8,18 +8,18 @@ import sys
 from pathlib import Path
 
 from ..errors import CliError
-from .args import path_type
+from .args import add_command, path_type
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser(
-        "service", help="install the myRIO's boot service (SysV init script) that runs the target program",
-        description="On the myRIO, through the bundle's launcher (mwomr-target/bin/mwomr service install): write "
-        "/etc/init.d/mwomr from the init script shipped in the wheel, with this bundle's launcher and home folder "
-        "filled in, so that the service starts `bin/mwomr app --config HOME/robot.toml` on the bundle's own "
-        "CPython, and enable it at boot with update-rc.d. The service starts the motors' loop at boot: keep the "
-        "motor supply off, or use --no-enable, until the robot has an arm/start input. `print` shows the script "
-        "without installing it; `uninstall` removes it.")
+    p = add_command(
+        sub, "service", "install the myRIO's boot service (SysV init script) that runs the target program",
+        """On the myRIO, through the bundle's launcher (mwomr-target/bin/mwomr service install): write
+        /etc/init.d/mwomr from the init script shipped in the wheel, with this bundle's launcher and home folder
+        filled in, so that the service starts `bin/mwomr app --config HOME/robot.toml` on the bundle's own CPython,
+        and enable it at boot with update-rc.d. The service starts the motors' loop at boot: keep the motor supply
+        off, or use --no-enable, until the robot has an arm/start input. `print` shows the script without installing
+        it; `uninstall` removes it.""")
     p.add_argument("action", choices=("install", "uninstall", "print"), help="what to do")
     p.add_argument("--launcher", type=path_type, metavar="PATH",
                    help="the bundle's bin/mwomr (default: the launcher of the bundle this command runs from)")

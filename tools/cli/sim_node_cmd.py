@@ -11,18 +11,17 @@ import sys
 
 from ..errors import CliError
 from ..runs.config import load_host_config
-from .args import (MAX_RUN_S, add_bus_args, add_config_args, add_localization_arg, add_mode_arg, add_plant_arg,
-                   add_rt_priority_arg, add_seed_arg, float_range, int_range)
+from .args import (MAX_RUN_S, add_bus_args, add_command, add_config_args, add_localization_arg, add_mode_arg,
+                   add_plant_arg, add_rt_priority_arg, add_seed_arg, float_range, int_range)
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser(
-        "sim-node", help="run the simulated motor-driver nodes (and the plant) on a CAN bus",
-        description="The two simulated motor-driver nodes (DRV0: wheels 1-2, DRV1: wheels 3-4) with the plant "
-        "behind them, as a process on a CAN bus: they answer the firmware's command frames with feedback and "
-        "status frames as real drivers would, watchdog included. `mwomr hil` starts one itself; run it by hand "
-        "for nodes on another machine or bus. Prints one JSON object per line; stops on SIGTERM, SIGINT, "
-        "--duration, or the death of --parent-pid.")
+    p = add_command(
+        sub, "sim-node", "run the simulated motor-driver nodes (and the plant) on a CAN bus",
+        """The two simulated motor-driver nodes (DRV0: wheels 1-2, DRV1: wheels 3-4) with the plant behind them, as
+        a process on a CAN bus: they answer the firmware's command frames with feedback and status frames as real
+        drivers would, watchdog included. `mwomr hil` starts one itself; run it by hand for nodes on another machine
+        or bus. Prints one JSON object per line; stops on SIGTERM, SIGINT, --duration, or the death of --parent-pid.""")
     add_bus_args(p)
     add_mode_arg(p, "1 kHz on the wall clock (lockstep: one plant period per command pair)")
     add_seed_arg(p)

@@ -12,8 +12,8 @@ from pathlib import Path
 
 from ..errors import CliError
 from ..runs.config import load_host_config, require_module
-from .args import (MIN_PLOT_CYCLES, add_config_args, add_controller_arg, add_duration_arg, add_plant_arg, add_seed_arg,
-                   check_duration, check_out_dir, int_range, parse_controllers, path_type)
+from .args import (MIN_PLOT_CYCLES, add_command, add_config_args, add_controller_arg, add_duration_arg, add_plant_arg,
+                   add_seed_arg, check_duration, check_out_dir, int_range, parse_controllers, path_type)
 
 _CASES = {"lateral": ("lateral",), "circle": ("circle",), "both": ("lateral", "circle")}
 #: Declared upper bounds of a sweep's size: draws per case on the batch simulator (1,000 take about 40 s here)
@@ -26,13 +26,13 @@ MAX_WORKERS = 1024
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser(
-        "sweep", help="Monte Carlo robustness sweep of NTSM, CSM and ntsm-smooth (batch simulator)",
-        description="Draw plants (seed, inertia, friction, drive gain, disturbance bound, start offset) and run "
-        "each draw with every controller, paired, on the batch simulator (the ideal plant, vectorised; or scalar "
-        "runs in the faithful world with --plant mujoco), plus a lambda x p/q grid; write sweep.md (the "
-        "distributions as p50/p95/max, the paper's claims judged across the draws), sweep.json and the box and "
-        "trade-off plots. --scheduler runs the chunks on a Dask cluster with the same numbers.")
+    p = add_command(
+        sub, "sweep", "Monte Carlo robustness sweep of NTSM, CSM and ntsm-smooth (batch simulator)",
+        """Draw plants (seed, inertia, friction, drive gain, disturbance bound, start offset) and run each draw with
+        every controller, paired, on the batch simulator (the ideal plant, vectorised; or scalar runs in the
+        faithful world with --plant mujoco), plus a lambda x p/q grid; write sweep.md (the distributions as
+        p50/p95/max, the paper's claims judged across the draws), sweep.json and the box and trade-off plots.
+        --scheduler runs the chunks on a Dask cluster with the same numbers.""")
     add_config_args(p)
     add_plant_arg(p)
     p.add_argument("--runs", type=int_range(1, MAX_RUNS_BATCH), default=200, metavar="N",

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ..errors import CliError
 from ..target.budget import BUDGET_SHARE
-from .args import check_in_file, check_out_dir, check_out_file, float_range, path_type
+from .args import add_command, check_in_file, check_out_dir, check_out_file, float_range, path_type
 
 #: [s] the longest run ``target doctor --run-seconds`` budgets disk for (a week of telemetry).
 MAX_BUDGET_S = 7 * 24 * 3600.0
@@ -18,29 +18,28 @@ MAX_BUDGET_CYCLES = 10_000_000
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser(
-        "target", help="the myRIO's runtime: pack a bundle (host), ask the doctor (target)",
-        description="ARM NI Linux RT has Python 3.5 and glibc 2.24, so the target runs a CPython of its own that "
-        "travels in a bundle. `mwomr target bundle` packs it on the development machine; `mwomr target doctor` "
-        "(also `mwomr-target/bin/mwomr doctor` on the myRIO) says whether a machine is ready to run the loop.")
+    p = add_command(
+        sub, "target", "the myRIO's runtime: pack a bundle (host), ask the doctor (target)",
+        """ARM NI Linux RT has Python 3.5 and glibc 2.24, so the target runs a CPython of its own that travels in a
+        bundle. `mwomr target bundle` packs it on the development machine; `mwomr target doctor` (also
+        `mwomr-target/bin/mwomr doctor` on the myRIO) says whether a machine is ready to run the loop.""")
     tsub = p.add_subparsers(dest="target_command", metavar="SUBCOMMAND", parser_class=type(p))
     tsub.required = True
 
     from ...firmware.target import TARGET_GLIBC
     from ..target import bundle, elf
 
-    b = tsub.add_parser(
-        "bundle", help="pack a relocatable CPython, the mwomr wheel, the configuration and the service script",
-        description="Pack one tarball, mwomr-target/, with everything the target needs: the CPython you supply "
-        "(--python, e.g. a python-build-standalone install_only archive for armv7-unknown-linux-gnueabihf), the "
-        "mwomr wheel (--wheel, else built from the source tree, else rebuilt from the installed distribution's "
-        "files) without its host dependencies, the pure-Python wheels the target path needs (nifpga, future; "
-        "tomli below 3.11), the validated robot configuration, the SysV service script and the launcher "
-        "bin/mwomr. The interpreter's architecture and version are read from the archive's metadata (its member "
-        "names, the ELF header of bin/python3.X) before anything is unpacked or copied. Before packing it reads "
-        "the GNU symbol versions of the interpreter and every ELF file under it and refuses anything that needs a "
-        "glibc newer than the target's (--glibc), naming the symbol and the file. Bad input is one line and exit "
-        "status 2, before anything is built or fetched.")
+    b = add_command(
+        tsub, "bundle", "pack a relocatable CPython, the mwomr wheel, the configuration and the service script",
+        """Pack one tarball, mwomr-target/, with everything the target needs: the CPython you supply (--python, e.g.
+        a python-build-standalone install_only archive for armv7-unknown-linux-gnueabihf), the mwomr wheel (--wheel,
+        else built from the source tree, else rebuilt from the installed distribution's files) without its host
+        dependencies, the pure-Python wheels the target path needs (nifpga, future; tomli below 3.11), the validated
+        robot configuration, the SysV service script and the launcher bin/mwomr. The interpreter's architecture and
+        version are read from the archive's metadata (its member names, the ELF header of bin/python3.X) before
+        anything is unpacked or copied. Before packing it reads the GNU symbol versions of the interpreter and every
+        ELF file under it and refuses anything that needs a glibc newer than the target's (--glibc), naming the
+        symbol and the file. Bad input is one line and exit status 2, before anything is built or fetched.""")
     b.add_argument("--python", required=True, type=path_type, metavar="FILE",
                    help="relocatable CPython: an install_only tarball (or its unpacked folder)")
     b.add_argument("--config", required=True, type=path_type, metavar="FILE.toml", help="the robot's configuration")
@@ -57,13 +56,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                    help="the mwomr wheel to bundle (default: built from the source tree of an editable install, "
                    "else rebuilt from the installed distribution's files)")
 
-    d = tsub.add_parser(
-        "doctor", help="is this machine ready to run the loop? (run it on the target)",
-        description="Report, each as `ok` or a one-line fix: the Python against the target's floor, glibc "
-        "against what the bundle's interpreter needs, whether the kernel is PREEMPT_RT, whether NI's "
-        "libNiFpga.so is present, RAM and disk free against the telemetry budget, the CPU frequency governor "
-        "and the clock source. Standard library only. Exit status 0 when every finding is ok, 1 when one needs "
-        "a fix, 2 for bad input.")
+    d = add_command(
+        tsub, "doctor", "is this machine ready to run the loop? (run it on the target)",
+        """Report, each as `ok` or a one-line fix: the Python against the target's floor, glibc against what the
+        bundle's interpreter needs, whether the kernel is PREEMPT_RT, whether NI's libNiFpga.so is present, RAM and
+        disk free against the telemetry budget, the CPU frequency governor and the clock source. Standard library
+        only. Exit status 0 when every finding is ok, 1 when one needs a fix, 2 for bad input.""")
     d.add_argument("--config", type=path_type, metavar="FILE.toml",
                    help="the robot's configuration (telemetry.ring_rows, loop.period_s); default the shipped values")
     d.add_argument("--out", type=path_type, default=Path("."), metavar="DIR",
