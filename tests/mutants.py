@@ -11,9 +11,23 @@ lists to label the survivors it reports; :func:`check_equivalents` fails when a 
 
 from __future__ import annotations
 
+import importlib.util
+import sys
 from pathlib import Path
+from types import ModuleType
 
 ROOT = Path(__file__).resolve().parent.parent
+
+
+def load_runner(name: str) -> ModuleType:
+    """``tools/mutation/run.py`` (a script, not a package module) loaded as module ``name``; registered in
+    ``sys.modules`` first, since its dataclasses look their module up there."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / "mutation" / "run.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
 
 
 def check_equivalents(module: str, equivalents: list[tuple[str, str, str]]) -> None:

@@ -6,10 +6,8 @@ it was; and --sample draws the same mutants of the same code from a new database
 from __future__ import annotations
 
 import difflib
-import importlib.util
 import random
 import sqlite3
-import sys
 from pathlib import Path
 
 import pytest
@@ -20,12 +18,10 @@ pytest.importorskip("cosmic_ray", reason="the remap applies mutants with cosmic-
 from cosmic_ray.mutating import mutate_code
 from cosmic_ray.plugins import get_operator
 
+from mutants import load_runner
+
 ROOT = Path(__file__).resolve().parents[2]
-_spec = importlib.util.spec_from_file_location("_mutation_run_remap", ROOT / "tools" / "mutation" / "run.py")
-assert _spec is not None and _spec.loader is not None
-run = importlib.util.module_from_spec(_spec)
-sys.modules[_spec.name] = run  # its dataclasses look their module up there
-_spec.loader.exec_module(run)
+run = load_runner("_mutation_run_remap")
 
 OP = "core/ReplaceBinaryOperator_Add_Mul"
 BEFORE = "def f(a, b):\n    x = a + 1\n    y = b + 2\n    return x + y\n"

@@ -4,21 +4,16 @@ them (so a sample can be cut down without a new draw)."""
 
 from __future__ import annotations
 
-import importlib.util
 import sqlite3
-import sys
 from pathlib import Path
 
 import pytest
 
 pytest.importorskip("toml", reason="tools/mutation/run.py reads its sessions with toml (mwomr[mutation])")
 
-ROOT = Path(__file__).resolve().parents[2]
-_spec = importlib.util.spec_from_file_location("_mutation_run", ROOT / "tools" / "mutation" / "run.py")
-assert _spec is not None and _spec.loader is not None
-run = importlib.util.module_from_spec(_spec)
-sys.modules[_spec.name] = run  # its dataclasses look their module up there
-_spec.loader.exec_module(run)
+from mutants import load_runner
+
+run = load_runner("_mutation_run")
 
 CFG = {"module-path": "m.py", "filters": {"operators-filter": {"exclude-operators": ["core/Dropped$"]}}}
 
